@@ -1,0 +1,67 @@
+"""Validation of ROI batches and masks, shared by every estimator (private)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ShapeError
+from ..flags import Flag
+
+
+def as_roi_batch(rois, *, name: str = "rois", min_size: int = 3) -> np.ndarray:
+    """Return `rois` as a float (n, k, k) array, checking the contract.
+
+    float32 stays float32; other dtypes become float64. The input is never
+    modified (a view may be returned; callers must not write into it).
+    """
+    arr = np.asarray(rois)
+    if arr.dtype != np.float32:
+        arr = arr.astype(np.float64, copy=False)
+    if arr.ndim != 3:
+        raise ShapeError(f"`{name}` must be a 3-D array of shape (n, k, k), got {arr.ndim}-D shape {arr.shape}")
+    n, h, w = arr.shape
+    if h != w:
+        raise ShapeError(f"`{name}` must hold square ROIs (n, k, k), got shape {arr.shape}")
+    if h % 2 == 0 or h < min_size:
+        raise ShapeError(f"`{name}` ROI size k must be odd and >= {min_size}, got k={h} (shape {arr.shape})")
+    return arr
+
+
+def prepare(rois, mask=None, *, min_size: int = 3):
+    """Validate a batch and combine NaN/inf pixels with the user mask.
+
+    Returns
+    -------
+    data : ndarray (n, k, k)
+        The ROIs with masked pixels set to 0 (a new array if anything was masked).
+    good : ndarray of bool (n, k, k)
+        True where a pixel is used.
+    flags : ndarray of int64 (n,)
+        MASKED where some pixels were masked, ALL_MASKED where all were or
+        where the ROI is all zero.
+    """
+    data = as_roi_batch(rois, min_size=min_size)
+    bad = ~np.isfinite(data)
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape != data.shape:
+            raise ShapeError(f"`mask` must have the shape of `rois` {data.shape}, got {m.shape}")
+        bad = bad | m.astype(bool)
+    good = ~bad
+    flags = np.zeros(data.shape[0], dtype=np.int64)
+    if bad.any():
+        data = np.where(good, data, data.dtype.type(0))
+        some = bad.any(axis=(1, 2))
+        flags[some] |= int(Flag.MASKED)
+    allmasked = ~good.any(axis=(1, 2)) | ~(data != 0).any(axis=(1, 2))
+    flags[allmasked] |= int(Flag.ALL_MASKED)
+    return data, good, flags
+
+
+def pixel_coords(k: int, dtype=np.float64):
+    """Pixel-centre offsets from the ROI centre: (-(k-1)/2 ... (k-1)/2), shape (k,)."""
+    return (np.arange(k) - k // 2).astype(dtype)
+
+
+def empty_result(dtype=np.float64):
+    return np.zeros((0, 2), dtype=dtype)

@@ -1,0 +1,122 @@
+"""Exception classes of startrack.
+
+Every error the library raises on purpose is a :class:`StartrackError`, and
+each subclass also derives from the matching builtin so that callers who catch
+``ValueError`` or ``OSError`` keep working. The project never raises a bare
+builtin of its own.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "StartrackError",
+    "ParameterError",
+    "ShapeError",
+    "CalibrationError",
+    "FrameError",
+    "CatalogError",
+    "StudyError",
+    "SolveError",
+    "check_positive",
+    "check_nonnegative",
+    "check_finite",
+    "check_odd_roi",
+    "check_choice",
+]
+
+import numpy as np
+
+
+class StartrackError(Exception):
+    """Base class of every error raised by startrack."""
+
+
+class ParameterError(StartrackError, ValueError):
+    """A parameter has a value outside what is allowed.
+
+    The message names the parameter, the value received and what is allowed.
+    """
+
+
+class ShapeError(ParameterError):
+    """An array has the wrong number of dimensions or the wrong shape."""
+
+
+class CalibrationError(StartrackError, ValueError):
+    """A lookup table is invalid, corrupt, or applied to data it was not made for."""
+
+
+class FrameError(StartrackError, ValueError):
+    """A frame cannot be read or processed (wrong dimensions, unreadable file)."""
+
+
+class CatalogError(StartrackError, ValueError):
+    """A star catalogue file is corrupt, truncated or of an unknown format."""
+
+
+class StudyError(StartrackError, RuntimeError):
+    """A Monte Carlo study cannot run or resume (bad grid, mixed outputs, scheduler down)."""
+
+
+class SolveError(StartrackError, RuntimeError):
+    """Star identification or attitude determination cannot be attempted."""
+
+
+def _fmt(value):
+    if isinstance(value, np.ndarray):
+        if value.size == 1:
+            return repr(value.item())
+        bad = value.ravel()[:5]
+        return f"array with values such as {bad.tolist()}"
+    return repr(value)
+
+
+def check_positive(name: str, value, *, allow_inf: bool = False):
+    """Raise ParameterError unless every element of `value` is finite and > 0."""
+    arr = np.asarray(value, dtype=float)
+    ok = arr > 0
+    if not allow_inf:
+        ok &= np.isfinite(arr)
+    if not np.all(ok):
+        bad = arr[~ok] if arr.ndim else arr
+        raise ParameterError(f"`{name}` must be a finite number > 0, got {_fmt(bad)}")
+    return value
+
+
+def check_nonnegative(name: str, value):
+    """Raise ParameterError unless every element of `value` is finite and >= 0."""
+    arr = np.asarray(value, dtype=float)
+    ok = np.isfinite(arr) & (arr >= 0)
+    if not np.all(ok):
+        bad = arr[~ok] if arr.ndim else arr
+        raise ParameterError(f"`{name}` must be a finite number >= 0, got {_fmt(bad)}")
+    return value
+
+
+def check_finite(name: str, value):
+    """Raise ParameterError unless every element of `value` is finite (no NaN or inf)."""
+    arr = np.asarray(value, dtype=float)
+    ok = np.isfinite(arr)
+    if not np.all(ok):
+        bad = arr[~ok] if arr.ndim else arr
+        raise ParameterError(f"`{name}` must be finite (no NaN or inf), got {_fmt(bad)}")
+    return value
+
+
+def check_odd_roi(name: str, value, *, minimum: int = 1) -> int:
+    """Return `value` as int, or raise unless it is an odd integer >= `minimum`."""
+    try:
+        ival = int(value)
+        is_int = ival == value
+    except (TypeError, ValueError):
+        is_int = False
+    if not is_int or ival < minimum or ival % 2 == 0:
+        raise ParameterError(f"`{name}` must be an odd integer >= {minimum}, got {value!r}")
+    return ival
+
+
+def check_choice(name: str, value, allowed):
+    """Raise ParameterError unless `value` is one of `allowed`."""
+    if value not in allowed:
+        raise ParameterError(f"`{name}` must be one of {sorted(map(str, allowed))}, got {value!r}")
+    return value

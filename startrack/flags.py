@@ -1,0 +1,61 @@
+"""Flag bits of star and centroid results, defined once for the whole project.
+
+A bad star is never dropped: its row is NaN where a value cannot be had and
+its ``flags`` column carries one or more of these bits. Combine with ``|`` and
+test with ``&``; ``Flag(value)`` prints the names.
+"""
+
+from __future__ import annotations
+
+import enum
+
+__all__ = ["Flag", "describe"]
+
+
+class Flag(enum.IntFlag):
+    """Bits of the ``flags`` column (an integer per star)."""
+
+    NONE = 0
+    #: the ROI is cut by the frame edge (missing pixels were masked)
+    EDGE = 1 << 0
+    #: at least one ROI pixel is at or above the saturation level
+    SATURATED = 1 << 1
+    #: some ROI pixels were masked (NaN / inf / hot / user mask)
+    MASKED = 1 << 2
+    #: every ROI pixel was masked, or the ROI is all zero
+    ALL_MASKED = 1 << 3
+    #: the sum of the (kept) ROI pixels is not positive
+    NONPOSITIVE_SUM = 1 << 4
+    #: an iterative estimator did not converge within its iteration limit
+    NOT_CONVERGED = 1 << 5
+    #: a fit left the ROI or returned a non-physical value
+    FIT_FAILED = 1 << 6
+    #: the estimate lies outside the ROI
+    LEFT_ROI = 1 << 7
+    #: the true star lies wholly outside the frame (truth tables)
+    OUTSIDE_FRAME = 1 << 8
+    #: another detection lies within the ROI
+    BLENDED = 1 << 9
+    #: the ROI contains a hot pixel (single-pixel spike)
+    HOT_PIXEL = 1 << 10
+    #: the estimate was corrected with a LUT outside its valid range (extrapolated)
+    LUT_EXTRAPOLATED = 1 << 11
+    #: the star has no counterpart (truth or catalogue matching)
+    UNMATCHED = 1 << 12
+    #: rejected as an outlier by a fit (attitude)
+    OUTLIER = 1 << 13
+    #: the star is partly outside the frame (truth tables)
+    PARTLY_OUTSIDE = 1 << 14
+
+
+#: bits that make a centroid unusable (its x, y are NaN)
+BAD = Flag.ALL_MASKED | Flag.NONPOSITIVE_SUM | Flag.FIT_FAILED
+
+
+def describe(value: int) -> str:
+    """Return the names of the bits set in `value`, joined by ``|`` ("NONE" for 0)."""
+    value = int(value)
+    if value == 0:
+        return "NONE"
+    names = [f.name for f in Flag if f.value and value & f.value]
+    return "|".join(names)
