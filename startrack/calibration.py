@@ -149,3 +149,19 @@ def model_lut(estimator="cog", psf=None, roi: int = 3, *, n_nodes: int = 2001, *
     if not np.all(np.isfinite(xm)):
         raise CalibrationError(f"estimator {estimator!r} returned NaN on noise-free ROIs; cannot build a model LUT")
     return Lut(x0, xm, estimator, roi, meta)
+
+
+def find_lut(estimator: str, psf, roi: int, **settings) -> Lut:
+    """The LUT for `estimator`, `psf` and `roi`: a shipped one when it matches, else the model LUT.
+
+    Results are cached per (estimator, PSF description, roi, settings).
+    """
+    key = (estimator, repr(sorted(psf.describe().items())), int(roi), repr(sorted(settings.items())))
+    lut = _LUT_CACHE.get(key)
+    if lut is None:
+        lut = model_lut(estimator, psf, roi, **settings)
+        _LUT_CACHE[key] = lut
+    return lut
+
+
+_LUT_CACHE: dict = {}
