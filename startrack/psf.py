@@ -13,7 +13,7 @@ PSF shared by the renderer, the estimators and the theory.
 
 from __future__ import annotations
 
-__all__ = ["PSF", "PixelGaussian", "pixel_integrated_gaussian", "pixel_integrated_gaussian_deriv"]
+__all__ = ["PSF", "PixelGaussian", "Airy", "ImagePSF", "pixel_integrated_gaussian", "pixel_integrated_gaussian_deriv"]
 
 from dataclasses import dataclass
 
@@ -195,3 +195,290 @@ class PixelGaussian(PSF):
 
     def describe(self) -> dict:
         return {"type": "PixelGaussian", "sigma": self.sigma}
+
+
+# ---------------------------------------------------------------------------
+# Airy (diffraction-limited circular aperture)
+# ---------------------------------------------------------------------------
+def _gauss_legendre_unit(n: int):
+    """Gauss-Legendre nodes on [-1/2, 1/2] and weights summing to 1."""
+    t, w = np.polynomial.legendre.leggauss(int(n))
+    return t / 2.0, w / 2.0
+
+
+def _chunks(n: int, per_item: int, budget: int = 4_000_000):
+    """Slices over n items so that each chunk holds about `budget` array elements."""
+    step = max(1, budget // max(per_item, 1))
+    return [slice(i, min(i + step, n)) for i in range(0, n, step)]
+
+
+@dataclass(frozen=True)
+class Airy(PSF):
+    """Diffraction pattern of an unobstructed circular aperture, integrated over square pixels.
+
+    Parameters
+    ----------
+    wavelength_um : float
+        Wavelength lambda, micrometres (monochromatic), > 0.
+    f_number : float
+        Working f-number N of the optics, > 0.
+    pixel_pitch_um : float
+        Pixel pitch p, micrometres, > 0.
+    samples : int, optional
+        Gauss-Legendre nodes per pixel and axis for the pixel integration.
+        Default: ``max(6, ceil(6 / w))`` capped at 32, with w = lambda N / p
+        the Airy scale in pixels (about six nodes per ring period).
+
+    Notes
+    -----
+    Intensity per unit area (px^-2), normalised to a unit total:
+    p(r) = pi / (4 w^2) [2 J1(v) / v]^2 with v = pi r / w, r in pixels. The
+    first dark ring is at r = 1.2197 w; the FWHM is 1.029 w; the best
+    Gaussian has sigma ~ 0.42 w.
+
+    Encircled energy (Born & Wolf, 8.5.2): EE(r) = 1 - J0(v)^2 - J1(v)^2
+    (:meth:`encircled_energy`); the tail falls only as 1 - EE ~ 2 / (pi v),
+    so no practical stamp holds all the light. A k x k stamp centred on the
+    star holds the ensquared energy (:meth:`ensquared_energy`), computed
+    independently of the stamps as (4/pi) int_0^{pi/4} EE(k / (2 cos t)) dt.
+    The renderer keeps only the light inside the stamp, and its truth table
+    says how much that was.
+
+    Accuracy: the pixel integral uses Gauss-Legendre quadrature per pixel and
+    axis; with the default nodes the stamp values agree with a quadrature
+    of twice the nodes to better than 1e-6 of the total flux (tested).
+
+    Examples
+    --------
+    >>> psf = Airy(wavelength_um=0.55, f_number=8.0, pixel_pitch_um=5.0)
+    >>> round(psf.scale_px, 3)
+    0.88
+    >>> s = psf.stamp([0.0], [0.0], 9)
+    >>> abs(float(s.sum()) - psf.ensquared_energy(9)) < 1e-5
+    True
+    """
+
+    wavelength_um: float
+    f_number: float
+    pixel_pitch_um: float
+    samples: int | None = None
+
+    def __post_init__(self):
+        check_positive("wavelength_um", self.wavelength_um)
+        check_positive("f_number", self.f_number)
+        check_positive("pixel_pitch_um", self.pixel_pitch_um)
+        for name in ("wavelength_um", "f_number", "pixel_pitch_um"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.samples is None:
+            s = int(min(32, max(6, np.ceil(6.0 / self.scale_px))))
+        else:
+            s = self.samples
+            if not (isinstance(s, (int, np.integer)) and 1 <= s <= 256):
+                from .errors import ParameterError
+
+                raise ParameterError(f"`samples` must be an integer from 1 to 256, got {s!r}")
+        object.__setattr__(self, "samples", int(s))
+
+    @property
+    def scale_px(self) -> float:
+        """Airy scale w = lambda N / pitch, pixels (first dark ring at 1.2197 w)."""
+        return self.wavelength_um * self.f_number / self.pixel_pitch_um
+
+    @property
+    def first_zero_px(self) -> float:
+        """Radius of the first dark ring, pixels."""
+        return 1.2196698912665045 * self.scale_px
+
+    def intensity(self, r) -> np.ndarray:
+        """Intensity per unit area (px^-2) at radius `r` (px), normalised to unit total."""
+        from scipy.special import j1
+
+        w = self.scale_px
+        v = np.pi * np.asarray(r, dtype=float) / w
+        small = v < 1e-6
+        vs = np.where(small, 1.0, v)
+        a = np.where(small, 1.0 - v * v / 8.0, 2.0 * j1(vs) / vs)
+        return a * a * (np.pi / (4.0 * w * w))
+
+    def encircled_energy(self, radius_px) -> np.ndarray:
+        """Fraction of the light within `radius_px` of the centre: 1 - J0(v)^2 - J1(v)^2, v = pi r / w."""
+        from scipy.special import j0, j1
+
+        v = np.pi * np.asarray(radius_px, dtype=float) / self.scale_px
+        return 1.0 - j0(v) ** 2 - j1(v) ** 2
+
+    def ensquared_energy(self, size) -> float:
+        """Fraction of the light inside a centred square of side `size` px (any size > 0, not only odd)."""
+        from scipy.integrate import quad
+
+        check_positive("size", size)
+        h = float(size) / 2.0
+        # quad over the angle; the integrand oscillates with the rings: give it room
+        val, _ = quad(lambda t: float(self.encircled_energy(h / np.cos(t))), 0.0, np.pi / 4, limit=400,
+                      epsabs=1e-12, epsrel=1e-12)
+        return 4.0 / np.pi * val
+
+    def stamp_size(self, fraction: float = 1e-2) -> int:
+        """Smallest odd k whose inscribed circle (radius k/2) holds >= 1 - `fraction` of the light.
+
+        The default fraction is 1e-2, not the 1e-6 of the Gaussian: the Airy
+        tail (1 - EE ~ 2 / (pi^2 r / w)) would need a stamp of about 6e5 w for
+        1e-6. The ensquared energy of the stamp is a little larger.
+        """
+        check_positive("fraction", fraction)
+        w = self.scale_px
+        r_guess = 2.0 / (np.pi * fraction) * w / np.pi  # asymptotic radius
+        r = np.arange(0.5, max(4.0, 2.0 * r_guess) + 1.0, 0.5)
+        out = np.flatnonzero(1.0 - self.encircled_energy(r) > fraction)
+        rmin = r[out[-1] + 1] if out.size else 0.5
+        k = 2 * int(np.ceil(rmin - 0.5)) + 1  # k / 2 >= rmin
+        if k / 2.0 < rmin:
+            k += 2
+        return max(k, 3)
+
+    def stamp(self, x0, y0, size: int) -> np.ndarray:
+        size = check_odd_roi("size", size)
+        x0, y0 = _centres(x0, y0)
+        t, wt = _gauss_legendre_unit(self.samples)
+        s = self.samples
+        i = np.arange(size) - size // 2
+        out = np.empty((x0.size, size, size))
+        # vectorised over stars in chunks of about 4e6 quadrature points (memory bound)
+        for sl in _chunks(x0.size, size * size * s * s):
+            dx = i[None, :, None] + t[None, None, :] - x0[sl, None, None]  # (m, k, s)
+            dy = i[None, :, None] + t[None, None, :] - y0[sl, None, None]
+            r = np.sqrt(dy[:, :, None, :, None] ** 2 + dx[:, None, :, None, :] ** 2)  # (m, k, k, s, s)
+            val = self.intensity(r)
+            out[sl] = np.einsum("mjiqp,q,p->mji", val, wt, wt)
+        return out
+
+    def describe(self) -> dict:
+        return {
+            "type": "Airy",
+            "wavelength_um": self.wavelength_um,
+            "f_number": self.f_number,
+            "pixel_pitch_um": self.pixel_pitch_um,
+            "samples": self.samples,
+        }
+
+
+# ---------------------------------------------------------------------------
+# PSF from an oversampled image
+# ---------------------------------------------------------------------------
+class ImagePSF(PSF):
+    """A PSF given as an oversampled image, integrated over detector pixels.
+
+    Parameters
+    ----------
+    image : array_like of shape (M, N)
+        Point samples of the PSF intensity on a grid of spacing
+        1 / `oversampling` detector pixels, any positive scale (it is
+        normalised to a unit sum). Negative values are an error.
+    oversampling : int
+        Samples per detector pixel along each axis, >= 1.
+    centre : (float, float), optional
+        (x, y) position of the PSF centre in `image` sample coordinates
+        (column, row); default the image centre ((N - 1)/2, (M - 1)/2).
+
+    Notes
+    -----
+    Pixel integration: the normalised samples are convolved with a box of
+    exactly one detector pixel, as a product with sinc(u) sinc(v) in Fourier
+    space (u, v in cycles per detector pixel; exact for an image that is
+    band-limited within its sampling, i.e. Nyquist-sampled), which gives the
+    fraction of the light in a pixel centred at each sample. A stamp for any sub-pixel centre
+    interpolates this pixel-integrated map with a cubic B-spline
+    (``scipy.ndimage.map_coordinates``, zero outside the image); negative
+    interpolation ringing is clipped to 0. Accuracy: a Gaussian of sigma 1 px
+    sampled with oversampling 8 reproduces :class:`PixelGaussian` to better
+    than 1e-6 of the flux per pixel (tested), sigma 1.2 px with oversampling
+    3 to about 5e-6. The light outside the image is
+    lost; a stamp covering the whole image sums to 1 within the same
+    accuracy.
+
+    Examples
+    --------
+    >>> yy, xx = np.mgrid[-40:41, -40:41] / 8.0
+    >>> psf = ImagePSF(np.exp(-(xx**2 + yy**2) / 2), oversampling=8)
+    >>> ref = PixelGaussian(1.0).stamp([0.3], [-0.2], 5)
+    >>> bool(np.abs(psf.stamp([0.3], [-0.2], 5) - ref).max() < 1e-4)
+    True
+    """
+
+    def __init__(self, image, oversampling: int, *, centre=None):
+        from scipy import ndimage
+
+        from .errors import ParameterError, ShapeError
+
+        img = np.array(image, dtype=float)
+        if img.ndim != 2 or min(img.shape) < 2:
+            raise ShapeError(f"`image` must be a 2-D array of at least 2 x 2 samples, got shape {img.shape}")
+        check_finite("image", img)
+        if img.min() < 0 or img.sum() <= 0:
+            raise ParameterError("`image` must be >= 0 everywhere with a positive sum")
+        if not (isinstance(oversampling, (int, np.integer)) and oversampling >= 1):
+            raise ParameterError(f"`oversampling` must be an integer >= 1, got {oversampling!r}")
+        o = int(oversampling)
+        m, n = img.shape
+        if centre is None:
+            cx, cy = (n - 1) / 2.0, (m - 1) / 2.0
+        else:
+            cx, cy = (float(v) for v in centre)
+            check_finite("centre", [cx, cy])
+        img = img / img.sum()
+        pad = 2 * o + 4
+        img = np.pad(img, pad)
+        # box of one detector pixel, applied in Fourier space: multiply by sinc(u) sinc(v), u and v
+        # in cycles per detector pixel (exact for an image band-limited within its sampling)
+        fy = np.fft.fftfreq(img.shape[0]) * o
+        fx = np.fft.rfftfreq(img.shape[1]) * o
+        spec = np.fft.rfft2(img) * np.sinc(fy)[:, None] * np.sinc(fx)[None, :]
+        pix = np.fft.irfft2(spec, s=img.shape) * (o * o)
+        self._coef = ndimage.spline_filter(pix, order=3, mode="grid-constant")
+        self._image = np.array(image, dtype=float)
+        self._image.setflags(write=False)
+        self.oversampling = o
+        self.centre = (cx + pad, cy + pad)  # in padded sample coordinates
+        self._user_centre = (cx, cy)
+        self._extent_px = (max(m, n) + 1) / o
+
+    @property
+    def image(self) -> np.ndarray:
+        """The PSF image as given (read-only)."""
+        return self._image
+
+    def stamp(self, x0, y0, size: int) -> np.ndarray:
+        from scipy import ndimage
+
+        size = check_odd_roi("size", size)
+        x0, y0 = _centres(x0, y0)
+        o = self.oversampling
+        i = np.arange(size) - size // 2
+        cx, cy = self.centre
+        cols = cx + o * (i[None, :] - x0[:, None])  # (n, k) sample column of each pixel centre
+        rows = cy + o * (i[None, :] - y0[:, None])
+        rr = np.broadcast_to(rows[:, :, None], (x0.size, size, size))
+        cc = np.broadcast_to(cols[:, None, :], (x0.size, size, size))
+        vals = ndimage.map_coordinates(
+            self._coef, [rr.ravel(), cc.ravel()], order=3, mode="grid-constant", cval=0.0, prefilter=False
+        )
+        return np.clip(vals.reshape(x0.size, size, size), 0.0, None)
+
+    def stamp_size(self, fraction: float = 1e-6) -> int:
+        """Smallest odd k whose centred k x k box holds >= 1 - `fraction` of the image's light (at most the whole image)."""
+        check_positive("fraction", fraction)
+        kmax = 2 * int(np.ceil(self._extent_px / 2.0)) + 1
+        for k in range(3, kmax + 1, 2):
+            if self.stamp([0.0], [0.0], k).sum() >= 1.0 - fraction:
+                return k
+        return kmax
+
+    def describe(self) -> dict:
+        d = {"type": "ImagePSF", "oversampling": self.oversampling, "centre": list(self._user_centre),
+             "image_shape": list(self._image.shape)}
+        if self._image.size <= 10_000:
+            d["image"] = self._image.tolist()
+        return d
+
+    def __repr__(self):
+        return f"ImagePSF(image shape {self._image.shape}, oversampling={self.oversampling})"

@@ -1,13 +1,14 @@
-"""Centre of gravity (paper Eq. 32)."""
+"""Centre of gravity (paper Eq. 32) and the thresholded CoG (paper Sec. 5.1)."""
 
 from __future__ import annotations
 
-__all__ = ["cog"]
+__all__ = ["cog", "CogThreshold"]
 
 import numpy as np
 
+from ..errors import ParameterError, check_nonnegative, check_positive
 from ..flags import Flag
-from ._batch import pixel_coords, prepare
+from ._batch import EstimatorBase, pixel_coords, prepare
 
 
 def cog_with_flags(rois, mask=None):
@@ -59,3 +60,84 @@ def cog(rois, mask=None):
 
 
 cog.with_flags = cog_with_flags  # type: ignore[attr-defined]
+
+
+def _weighted_cog(data, flags):
+    """CoG of already-prepared data (masked pixels 0); sets NONPOSITIVE_SUM / NaN rows."""
+    k = data.shape[-1]
+    c = pixel_coords(k, data.dtype)
+    col = data.sum(axis=1)
+    row = data.sum(axis=2)
+    total = col.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.stack([col @ c / total, row @ c / total], axis=1)
+    nonpos = ~(total > 0)
+    flags[nonpos & ((flags & int(Flag.ALL_MASKED)) == 0)] |= int(Flag.NONPOSITIVE_SUM)
+    out[nonpos | ((flags & int(Flag.ALL_MASKED)) != 0)] = np.nan
+    return out, flags
+
+
+class CogThreshold(EstimatorBase):
+    """Thresholded centre of gravity (Thr-CoG, paper Sec. 5.1).
+
+    Only pixels whose value exceeds a threshold I_thr count in Eq. 32.
+
+    Parameters
+    ----------
+    threshold : float, optional
+        I_thr in electrons above background (>= 0). Default ``3 * read_noise_e``,
+        the paper's choice (its "3 sigma_mu" means the pixel noise s_eta,
+        ``shared/paper/NOTES.md``).
+    read_noise_e : float
+        Pixel noise s_eta in electrons (>= 0), used only for the default
+        threshold. Default 10 e- (the paper's value).
+    n_sigma : float
+        Multiple of `read_noise_e` for the default threshold (default 3; the
+        paper also shows 4).
+    subtract : bool
+        False (default, the paper's Thr-CoG): kept pixels enter with their
+        value I_ij. True: kept pixels enter as I_ij - I_thr, which makes the
+        weights go to zero continuously at the threshold (less jitter from
+        pixels that cross it, slightly different bias).
+
+    Notes
+    -----
+    A ROI with no pixel above the threshold has no kept light: its row is
+    NaN and flagged NONPOSITIVE_SUM. The threshold is in electrons, so this
+    estimator is scale invariant only if the threshold is scaled with the data.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> est = CogThreshold(threshold=5.0)
+    >>> r = np.zeros((1, 3, 3)); r[0, 1, 1] = 100.0; r[0, 1, 2] = 100.0; r[0, 0, 0] = 4.0
+    >>> est(r)
+    array([[0.5, 0. ]])
+    """
+
+    name = "cog_threshold"
+
+    def __init__(self, *, threshold=None, read_noise_e=10.0, n_sigma=3.0, subtract=False):
+        check_nonnegative("read_noise_e", read_noise_e)
+        check_positive("n_sigma", n_sigma)
+        if threshold is None:
+            thr = float(n_sigma) * float(read_noise_e)
+        else:
+            check_nonnegative("threshold", threshold)
+            thr = float(threshold)
+        if not isinstance(subtract, (bool, np.bool_)):
+            raise ParameterError(f"`subtract` must be True or False, got {subtract!r}")
+        self.threshold = thr
+        self.subtract = bool(subtract)
+        self._settings = {"threshold": thr, "subtract": self.subtract}
+
+    def with_flags(self, rois, mask=None):
+        """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
+        data, good, flags = prepare(rois, mask)
+        t = data.dtype.type(self.threshold)
+        keep = data > t
+        if self.subtract:
+            kept = np.where(keep, data - t, data.dtype.type(0))
+        else:
+            kept = np.where(keep, data, data.dtype.type(0))
+        return _weighted_cog(kept, flags)

@@ -1,0 +1,253 @@
+"""Monte Carlo trial rendering and per-task statistics (private; see startrack.study).
+
+A *task* is one block of trials of one *cell group* (sigma_psf, n_photons,
+read_noise_e). The block is rendered once and its ROIs are shared by every
+estimator and every ROI size of the study, so that estimators are compared on
+identical data (common random numbers). A task returns sufficient statistics
+(counts and power sums of the x errors) rather than raw errors; summing them
+over blocks in block order gives results that do not depend on where or in
+which order the blocks ran.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import inspect
+import math
+import operator
+
+import numpy as np
+
+from .errors import StartrackError, StudyError
+from .psf import PixelGaussian
+
+#: Names a settings expression may use (values of the cell).
+CELL_NAMES = ("sigma_psf", "n_photons", "roi", "read_noise_e")
+
+_OPS = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+    ast.Pow: operator.pow,
+    ast.USub: operator.neg,
+    ast.UAdd: operator.pos,
+}
+_FUNCS = {"sqrt": math.sqrt, "log": math.log, "exp": math.exp}
+
+
+def eval_setting(expr: str, cell: dict):
+    """Evaluate a settings expression such as ``"=sqrt(2)*sigma_psf"``.
+
+    Only numbers, the cell names (:data:`CELL_NAMES`), + - * / ** and
+    sqrt/log/exp are allowed; anything else raises StudyError.
+    """
+    src = expr[1:] if expr.startswith("=") else expr
+
+    def ev(node):
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return node.value
+        if isinstance(node, ast.Name) and node.id in cell:
+            return cell[node.id]
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.operand))
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in _FUNCS
+            and len(node.args) == 1
+            and not node.keywords
+        ):
+            return _FUNCS[node.func.id](ev(node.args[0]))
+        raise StudyError(
+            f"settings expression {expr!r} may use only numbers, {', '.join(CELL_NAMES)}, "
+            "+ - * / ** and sqrt/log/exp"
+        )
+
+    try:
+        tree = ast.parse(src, mode="eval")
+    except SyntaxError:
+        raise StudyError(f"settings expression {expr!r} is not a valid expression") from None
+    return ev(tree)
+
+
+def _factory_params(name: str):
+    from .centroid import CENTROIDERS
+
+    factory = CENTROIDERS[name]
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return set(), False
+    params = sig.parameters
+    names = list(params)
+    if names and names[0] == "rois":  # plain estimator function: no settings
+        return set(), False
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    return set(names), var_kw
+
+
+def resolve_settings(name: str, settings: dict, cell: dict) -> dict:
+    """The estimator's settings for one cell.
+
+    String values starting with ``=`` are expressions of the cell
+    (:func:`eval_setting`). Settings the estimator's factory accepts among
+    ``sigma_psf``, ``roi`` and ``read_noise_e`` are filled in from the cell when
+    the user did not give them (the estimator is told the true PSF radius, ROI
+    size and read noise of the cell, as in the paper).
+    """
+    out = {}
+    for k, v in settings.items():
+        out[k] = eval_setting(v, cell) if isinstance(v, str) and v.startswith("=") else v
+    params, _ = _factory_params(name)
+    for k in ("sigma_psf", "roi", "read_noise_e"):
+        if k in params and k not in out:
+            out[k] = cell[k]
+    return out
+
+
+def build_estimator(name: str, settings: dict, cell: dict):
+    """Return ``(estimator, None)`` or ``(None, reason)`` when the estimator refuses the cell."""
+    from .centroid import get_centroider
+
+    try:
+        s = resolve_settings(name, settings, cell)
+        return get_centroider(name, **s), None
+    except StudyError:
+        raise
+    except (StartrackError, ValueError, TypeError) as exc:
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def cell_words(*values) -> list:
+    """Stable 32-bit words from a cell key (independent of grid position and platform)."""
+    text = "|".join(repr(float(v)) if not isinstance(v, str) else v for v in values)
+    h = hashlib.sha256(text.encode()).digest()
+    return [int.from_bytes(h[i : i + 4], "little") for i in range(0, 16, 4)]
+
+
+def block_rng(seed: int, group: tuple, block: int) -> np.random.Generator:
+    """Generator of one block: SeedSequence(seed) spawned by the cell key, then the block index.
+
+    Equivalent to ``SeedSequence(seed, spawn_key=cell_words(...)).spawn(n)[block]``.
+    """
+    ss = np.random.SeedSequence(seed, spawn_key=tuple(cell_words(*group)) + (int(block),))
+    return np.random.default_rng(ss)
+
+
+def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e: float,
+                 kmax: int, search_radius: int, n: int, rng):
+    """Render `n` noisy patches and, for acquisition, find the maximum pixel.
+
+    Parameters
+    ----------
+    scenario : {"tracking", "acquisition"}
+        tracking: centre (u, v) uniform in [-1/2, 1/2] about the patch centre
+        pixel, no search (offsets 0). acquisition: the same centre within its
+        pixel, then the maximum of the noisy patch is searched within
+        +-`search_radius` px of the true pixel, and ROIs are centred on it.
+    sigma_psf, n_photons, read_noise_e : float
+        PSF radius (px), total photo-electrons Np, pixel noise s_eta (e-).
+    kmax : int
+        Largest ROI size; the patch is ``kmax + 2 m`` px wide (m the search radius).
+
+    Returns
+    -------
+    img : ndarray (n, P, P)
+        Poisson(I_ij) + N(0, s_eta^2), no background (NOTES.md), float64.
+    u, v : ndarray (n,)
+        True centre relative to the patch centre pixel, px.
+    dx, dy : ndarray of int (n,)
+        Offset of the chosen ROI centre pixel from the true pixel.
+    """
+    m = int(search_radius) if scenario == "acquisition" else 0
+    p = kmax + 2 * m
+    u = rng.uniform(-0.5, 0.5, n)
+    v = rng.uniform(-0.5, 0.5, n)
+    psf = PixelGaussian(sigma_psf)
+    fx = psf.profile_1d(u, p)
+    fy = psf.profile_1d(v, p)
+    lam = n_photons * (fy[:, :, None] * fx[:, None, :])
+    img = rng.poisson(lam).astype(np.float64)
+    if read_noise_e > 0:
+        img += read_noise_e * rng.standard_normal(lam.shape)
+    c = p // 2
+    if m > 0:
+        w = 2 * m + 1
+        win = img[:, c - m : c + m + 1, c - m : c + m + 1].reshape(n, w * w)
+        am = np.argmax(win, axis=1)
+        dy = am // w - m
+        dx = am % w - m
+    else:
+        dx = np.zeros(n, dtype=np.int64)
+        dy = np.zeros(n, dtype=np.int64)
+    return img, u, v, dx, dy
+
+
+def extract_rois(img, dx, dy, k: int):
+    """ROIs of size k centred on patch pixel (c + dy, c + dx), shape (n, k, k)."""
+    n, p, _ = img.shape
+    c = p // 2
+    h = k // 2
+    off = np.arange(-h, h + 1)
+    rows = (c + dy)[:, None] + off[None, :]
+    cols = (c + dx)[:, None] + off[None, :]
+    idx = np.arange(n)[:, None, None]
+    return img[idx, rows[:, :, None], cols[:, None, :]]
+
+
+def offset_counts(dx, dy) -> list:
+    """Counts of ROI offsets (Chebyshev distance) of 0, 1, 2 and > 2 px."""
+    d = np.maximum(np.abs(dx), np.abs(dy))
+    return [int(np.sum(d == 0)), int(np.sum(d == 1)), int(np.sum(d == 2)), int(np.sum(d > 2))]
+
+
+def error_stats(ex) -> dict:
+    """Sufficient statistics of x errors: n_ok, n_failed and power sums (floats)."""
+    ex = np.asarray(ex, dtype=float)
+    ok = np.isfinite(ex)
+    e = ex[ok]
+    e2 = e * e
+    return {
+        "n_ok": int(ok.sum()),
+        "n_failed": int((~ok).sum()),
+        "s1": float(e.sum()),
+        "s2": float(e2.sum()),
+        "s4": float((e2 * e2).sum()),
+    }
+
+
+def run_task(cfg: dict, task: dict) -> dict:
+    """Run one task (one block of one cell group); plain dicts in and out (picklable).
+
+    `cfg` is the study's canonical configuration (:meth:`StudyConfig.to_dict`),
+    `task` has ``sigma_psf, n_photons, read_noise_e, block, n``.
+    """
+    sigma, n_ph, rn = task["sigma_psf"], task["n_photons"], task["read_noise_e"]
+    rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
+    rois_sizes = cfg["roi"]
+    kmax = max(rois_sizes)
+    img, u, v, dx, dy = render_block(cfg["scenario"], sigma, n_ph, rn, kmax, cfg["search_radius"], task["n"], rng)
+    tx = u - dx  # true centre relative to the chosen ROI centre pixel, px
+    out = {"offsets": offset_counts(dx, dy), "cells": {}}
+    for k in rois_sizes:
+        rois = extract_rois(img, dx, dy, k)
+        cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn}
+        for spec in cfg["estimators"]:
+            est, reason = build_estimator(spec["name"], spec["settings"], cell)
+            key = f"{spec['label']}|{k}"
+            if est is None:
+                out["cells"][key] = {"reason": reason, "n_failed": int(task["n"])}
+                continue
+            try:
+                xy = np.asarray(est(rois))
+            except StartrackError as exc:  # refused at call time: the cell becomes NaN
+                out["cells"][key] = {"reason": f"{type(exc).__name__}: {exc}", "n_failed": int(task["n"])}
+                continue
+            out["cells"][key] = error_stats(xy[:, 0] - tx)
+    return out

@@ -1,0 +1,509 @@
+"""Camera geometry: pixels <-> angles <-> unit vectors, and attitude.
+
+Frames
+------
+Camera frame: +z along the boresight (out of the lens, towards the sky), +x
+towards increasing column, +y towards increasing row (down the image). This
+is OpenCV's camera frame; it is right-handed.
+
+Attitude: a rotation matrix ``R`` with ``v_cam = R @ v_icrs`` for unit
+vectors; its rows are the camera x, y and z axes in ICRS. It is built from
+(RA, Dec, roll) in the tetra3 convention (``shared/data/real/SOURCES.md``):
+RA and Dec of the boresight, and roll the angle of celestial north from image
+up (towards y = 0), positive counter-clockwise as the image is displayed (row
+0 at the top); the sky is not mirrored, so with roll 0 north is up and east
+is left. Checked against the published solution of a real tetra3 frame
+(``tests/test_camera.py``).
+
+Projection: pinhole, ``x = cx + fx X/Z``, ``y = cy + fy Y/Z``, with focal
+lengths in pixels, and optionally OpenCV distortion coefficients (then
+``cv2.projectPoints`` / ``cv2.undistortPoints`` do the work).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "Camera",
+    "attitude_matrix",
+    "radecroll_from_matrix",
+    "quaternion_to_matrix",
+    "matrix_to_quaternion",
+    "as_attitude_matrix",
+    "radec_to_vectors",
+    "vectors_to_radec",
+]
+
+import numpy as np
+
+from .catalog import radec_to_vectors, vectors_to_radec
+from .errors import ParameterError, ShapeError, check_choice, check_finite, check_positive
+
+
+# ---------------------------------------------------------------------------
+# attitude
+# ---------------------------------------------------------------------------
+def _east_north(ra, dec):
+    ra = float(ra)
+    dec = float(dec)
+    east = np.array([-np.sin(ra), np.cos(ra), 0.0])
+    north = np.array([-np.sin(dec) * np.cos(ra), -np.sin(dec) * np.sin(ra), np.cos(dec)])
+    return east, north
+
+
+def attitude_matrix(ra_deg: float, dec_deg: float, roll_deg: float) -> np.ndarray:
+    """Rotation matrix ICRS -> camera from boresight RA, Dec and roll (tetra3 convention), degrees.
+
+    Parameters
+    ----------
+    ra_deg, dec_deg : float
+        Boresight right ascension and declination, J2000, degrees.
+    roll_deg : float
+        Angle of celestial north from image up (towards y = 0), positive
+        counter-clockwise on the displayed image, degrees.
+
+    Returns
+    -------
+    ndarray of shape (3, 3)
+        ``R`` with ``v_cam = R @ v_icrs``. Rows: camera x, y, z axes in ICRS.
+
+    Notes
+    -----
+    With e, n the local east and north unit vectors at the boresight b and
+    r the roll, north appears in the image along (x, y) = (-sin r, -cos r)
+    and east along (-cos r, sin r) (east is 90 deg counter-clockwise of north
+    for an unmirrored sky). Hence x_cam = -cos r e - sin r n,
+    y_cam = sin r e - cos r n, z_cam = b.
+
+    Examples
+    --------
+    >>> R = attitude_matrix(10.0, 20.0, 30.0)
+    >>> [round(v, 9) for v in radecroll_from_matrix(R)]
+    [10.0, 20.0, 30.0]
+    """
+    for name, v in (("ra_deg", ra_deg), ("dec_deg", dec_deg), ("roll_deg", roll_deg)):
+        check_finite(name, v)
+    if abs(dec_deg) > 90:
+        raise ParameterError(f"`dec_deg` must be in [-90, 90], got {dec_deg!r}")
+    ra, dec, r = np.radians([ra_deg, dec_deg, roll_deg])
+    e, n = _east_north(ra, dec)
+    b = radec_to_vectors(ra, dec)[0]
+    x = -np.cos(r) * e - np.sin(r) * n
+    y = np.sin(r) * e - np.cos(r) * n
+    return np.stack([x, y, b])
+
+
+def radecroll_from_matrix(R) -> tuple:
+    """Boresight (RA, Dec, roll) in degrees from an attitude matrix (inverse of :func:`attitude_matrix`).
+
+    RA and roll are in [0, 360). At the celestial poles the east/north
+    directions are undefined; there RA = atan2 of the boresight (0) and roll
+    follows from it consistently.
+    """
+    R = _check_rotation(R)
+    b = R[2]
+    ra, dec = vectors_to_radec(b[None, :])
+    e, n = _east_north(ra[0], dec[0])
+    x = R[0]
+    roll = np.arctan2(-x @ n, -x @ e)
+    return (float(np.degrees(ra[0])), float(np.degrees(dec[0])), float(np.mod(np.degrees(roll), 360.0)))
+
+
+def _check_rotation(R, name="R"):
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ShapeError(f"`{name}` must be a 3x3 rotation matrix, got shape {R.shape}")
+    check_finite(name, R)
+    err = np.abs(R @ R.T - np.eye(3)).max()
+    if err > 1e-6 or np.linalg.det(R) < 0:
+        raise ParameterError(
+            f"`{name}` must be a proper rotation matrix (orthonormal, det +1); |R R^T - I| = {err:.2g}, "
+            f"det = {np.linalg.det(R):.6g}"
+        )
+    return R
+
+
+def quaternion_to_matrix(q, *, scalar_first: bool = True) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion.
+
+    Parameters
+    ----------
+    q : array_like of shape (4,)
+        (w, x, y, z) with `scalar_first` (default), else (x, y, z, w). It is
+        normalised; q and -q give the same matrix. The quaternion represents
+        the same rotation as the attitude matrix: ``v_cam = R(q) @ v_icrs``.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape != (4,):
+        raise ShapeError(f"`q` must have shape (4,), got {q.shape}")
+    check_finite("q", q)
+    norm = np.linalg.norm(q)
+    if norm < 1e-12:
+        raise ParameterError(f"`q` must be a non-zero quaternion, got {q.tolist()}")
+    w, x, y, z = (q if scalar_first else np.roll(q, 1)) / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(R, *, scalar_first: bool = True) -> np.ndarray:
+    """Unit quaternion (4,) of a rotation matrix, with a non-negative scalar part."""
+    from scipy.spatial.transform import Rotation
+
+    R = _check_rotation(R)
+    x, y, z, w = Rotation.from_matrix(R).as_quat()  # scipy: scalar last
+    q = np.array([w, x, y, z])
+    if q[0] < 0:
+        q = -q
+    return q if scalar_first else np.roll(q, -1)
+
+
+def as_attitude_matrix(attitude) -> np.ndarray:
+    """An attitude matrix from a (3, 3) matrix, a quaternion (w, x, y, z), or (ra_deg, dec_deg, roll_deg).
+
+    Also accepts a dict with keys ``ra_deg``, ``dec_deg``, ``roll_deg`` or ``quaternion``.
+    """
+    if isinstance(attitude, dict):
+        if "quaternion" in attitude:
+            return quaternion_to_matrix(attitude["quaternion"])
+        try:
+            return attitude_matrix(attitude["ra_deg"], attitude["dec_deg"], attitude["roll_deg"])
+        except KeyError as exc:
+            raise ParameterError(
+                f"`attitude` dict needs ra_deg, dec_deg, roll_deg or quaternion; got keys {sorted(attitude)}"
+            ) from exc
+    a = np.asarray(attitude, dtype=float)
+    if a.shape == (3, 3):
+        return _check_rotation(a, "attitude")
+    if a.shape == (4,):
+        return quaternion_to_matrix(a)
+    if a.shape == (3,):
+        return attitude_matrix(*a)
+    raise ShapeError(
+        f"`attitude` must be a 3x3 matrix, a quaternion (4,) or (ra_deg, dec_deg, roll_deg), got shape {a.shape}"
+    )
+
+
+# ---------------------------------------------------------------------------
+# camera
+# ---------------------------------------------------------------------------
+def _as_points(xy, name="xy"):
+    xy = np.asarray(xy, dtype=float)
+    if xy.ndim == 1 and xy.shape[0] == 2:
+        xy = xy[None, :]
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ShapeError(f"`{name}` must have shape (n, 2) with (x, y) columns, got {xy.shape}")
+    return xy
+
+
+def _as_shape(shape):
+    try:
+        h, w = (int(s) for s in shape)
+        ok = (h, w) == tuple(shape)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or h <= 0 or w <= 0:
+        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
+    return h, w
+
+
+class Camera:
+    """A pinhole camera with square (or rectangular) pixels and optional OpenCV distortion.
+
+    Parameters
+    ----------
+    focal_length_mm : float, optional
+        Focal length, mm. With `pixel_pitch_um` it gives the focal length in
+        pixels f = 1000 focal_length_mm / pixel_pitch_um.
+    pixel_pitch_um : float, optional
+        Pixel pitch, micrometres.
+    shape : (int, int)
+        Frame shape (H, W), pixels.
+    focal_length_px : float or (float, float), optional
+        Focal length in pixels (fx, or (fx, fy)); instead of mm and pitch.
+    principal_point : (float, float), optional
+        (cx, cy) in pixels; default the frame centre ((W - 1)/2, (H - 1)/2).
+    camera_matrix : array_like (3, 3), optional
+        OpenCV camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; sets the
+        focal lengths and principal point (overrides the three above).
+    dist_coeffs : array_like, optional
+        OpenCV distortion coefficients (k1, k2, p1, p2[, k3[, ...]]).
+
+    Notes
+    -----
+    Internally everything is in pixels: fx, fy, cx, cy. The angles of a pixel
+    are phi_x = atan((x - cx)/fx) = atan((x - cx) p / f), phi_y likewise
+    (p the pitch, f the focal length in the same units).
+
+    Examples
+    --------
+    >>> cam = Camera(focal_length_mm=35.3, pixel_pitch_um=6.9, shape=(768, 1024))
+    >>> round(cam.fx, 3)
+    5115.942
+    >>> cam = Camera.from_fov(11.425367, (768, 1024))
+    >>> round(cam.fov_deg(), 6)
+    11.425367
+    """
+
+    def __init__(
+        self,
+        focal_length_mm=None,
+        pixel_pitch_um=None,
+        shape=None,
+        *,
+        focal_length_px=None,
+        principal_point=None,
+        camera_matrix=None,
+        dist_coeffs=None,
+    ):
+        if shape is None:
+            raise ParameterError("`shape` (H, W) is required, got None")
+        self.shape = _as_shape(shape)
+        h, w = self.shape
+        self.pixel_pitch_um = None if pixel_pitch_um is None else float(check_positive("pixel_pitch_um", pixel_pitch_um))
+        if camera_matrix is not None:
+            K = np.asarray(camera_matrix, dtype=float)
+            if K.shape != (3, 3):
+                raise ShapeError(f"`camera_matrix` must be 3x3, got shape {K.shape}")
+            check_finite("camera_matrix", K)
+            if abs(K[0, 1]) > 1e-12 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0:
+                raise ParameterError(f"`camera_matrix` must be [[fx,0,cx],[0,fy,cy],[0,0,1]], got {K.tolist()}")
+            fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        else:
+            if focal_length_px is not None:
+                f = np.atleast_1d(np.asarray(focal_length_px, dtype=float))
+                if f.shape not in ((1,), (2,)):
+                    raise ShapeError(f"`focal_length_px` must be a number or (fx, fy), got {focal_length_px!r}")
+                fx, fy = (f[0], f[0]) if f.size == 1 else (f[0], f[1])
+            elif focal_length_mm is not None and pixel_pitch_um is not None:
+                check_positive("focal_length_mm", focal_length_mm)
+                fx = fy = 1000.0 * float(focal_length_mm) / self.pixel_pitch_um
+            else:
+                raise ParameterError(
+                    "give `focal_length_mm` and `pixel_pitch_um`, or `focal_length_px`, or `camera_matrix` "
+                    f"(got focal_length_mm={focal_length_mm!r}, pixel_pitch_um={pixel_pitch_um!r})"
+                )
+            if principal_point is None:
+                cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+            else:
+                cx, cy = (float(v) for v in principal_point)
+        check_positive("focal_length_px", [fx, fy])
+        check_finite("principal_point", [cx, cy])
+        self.fx, self.fy, self.cx, self.cy = float(fx), float(fy), float(cx), float(cy)
+        if dist_coeffs is not None:
+            d = np.asarray(dist_coeffs, dtype=float).ravel()
+            if d.size not in (4, 5, 8, 12, 14):
+                raise ShapeError(f"`dist_coeffs` must have 4, 5, 8, 12 or 14 elements (OpenCV), got {d.size}")
+            check_finite("dist_coeffs", d)
+            self.dist_coeffs = None if not np.any(d) else d
+        else:
+            self.dist_coeffs = None
+
+    # -- constructors and description ------------------------------------
+    @classmethod
+    def from_fov(cls, fov_deg: float, shape, axis: str = "x", *, pixel_pitch_um=None, **kwargs) -> "Camera":
+        """Camera of field of view `fov_deg` (degrees) across `axis` of a frame of `shape` (H, W).
+
+        The focal length is f = (N / 2) / tan(fov / 2) pixels, with N = W for
+        ``axis='x'`` (the horizontal field of view, as tetra3 gives it) or H
+        for ``axis='y'``: the FOV spans the outer pixel edges.
+        """
+        check_positive("fov_deg", fov_deg)
+        if fov_deg >= 180:
+            raise ParameterError(f"`fov_deg` must be < 180 for a pinhole camera, got {fov_deg!r}")
+        check_choice("axis", axis, ("x", "y"))
+        h, w = _as_shape(shape)
+        n = w if axis == "x" else h
+        f = (n / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
+        return cls(shape=(h, w), focal_length_px=f, pixel_pitch_um=pixel_pitch_um, **kwargs)
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """OpenCV camera matrix (3, 3)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def focal_length_px(self) -> float:
+        """Focal length in pixels (fx; fy if it differs is in ``self.fy``)."""
+        return self.fx
+
+    @property
+    def focal_length_mm(self):
+        """Focal length in mm, or None when the pixel pitch is unknown."""
+        return None if self.pixel_pitch_um is None else self.fx * self.pixel_pitch_um / 1000.0
+
+    @property
+    def principal_point(self) -> tuple:
+        """(cx, cy) in pixels."""
+        return (self.cx, self.cy)
+
+    def fov_deg(self, axis: str = "x") -> float:
+        """Field of view across the frame's outer pixel edges along `axis` ('x', 'y' or 'diag'), degrees.
+
+        For the pinhole part only (distortion ignored), centred at the principal point.
+        """
+        check_choice("axis", axis, ("x", "y", "diag"))
+        h, w = self.shape
+        if axis == "diag":
+            xy = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]])
+            v = np.column_stack([(xy[:, 0] - self.cx) / self.fx, (xy[:, 1] - self.cy) / self.fy, np.ones(2)])
+            v /= np.linalg.norm(v, axis=1, keepdims=True)
+            return float(np.degrees(np.arccos(np.clip(v[0] @ v[1], -1, 1))))
+        if axis == "x":
+            lo, hi, c, f = -0.5, w - 0.5, self.cx, self.fx
+        else:
+            lo, hi, c, f = -0.5, h - 0.5, self.cy, self.fy
+        return float(np.degrees(np.arctan((hi - c) / f) - np.arctan((lo - c) / f)))
+
+    def plate_scale_arcsec(self) -> float:
+        """Angular size of one pixel at the principal point, arcsec / px (206264.8 / fx)."""
+        return float(np.degrees(1.0 / self.fx) * 3600.0)
+
+    def describe(self) -> dict:
+        """JSON-serialisable description (inverse: :meth:`from_dict`)."""
+        return {
+            "type": "Camera",
+            "shape": list(self.shape),
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "pixel_pitch_um": self.pixel_pitch_um,
+            "dist_coeffs": None if self.dist_coeffs is None else self.dist_coeffs.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Camera":
+        """Camera from :meth:`describe` output."""
+        return cls(
+            shape=d["shape"],
+            focal_length_px=(d["fx"], d["fy"]),
+            principal_point=(d["cx"], d["cy"]),
+            pixel_pitch_um=d.get("pixel_pitch_um"),
+            dist_coeffs=d.get("dist_coeffs"),
+        )
+
+    def __repr__(self):
+        extra = "" if self.dist_coeffs is None else f", dist_coeffs={self.dist_coeffs.tolist()}"
+        return (
+            f"Camera(shape={self.shape}, fx={self.fx:.6g}, fy={self.fy:.6g}, cx={self.cx:.6g}, "
+            f"cy={self.cy:.6g}, fov_x={self.fov_deg():.6g} deg{extra})"
+        )
+
+    # -- normalised image coordinates ---------------------------------------
+    def _normalised(self, xy):
+        """Undistorted normalised coordinates (X/Z, Y/Z), (n, 2), of pixel positions."""
+        xy = _as_points(xy)
+        if self.dist_coeffs is None or len(xy) == 0:
+            return np.column_stack([(xy[:, 0] - self.cx) / self.fx, (xy[:, 1] - self.cy) / self.fy])
+        import cv2
+
+        out = np.full(xy.shape, np.nan)
+        ok = np.all(np.isfinite(xy), axis=1)
+        if ok.any():
+            # iterative undistortion; criteria tight enough for 1e-9 px round trips
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+            und = cv2.undistortPoints(
+                xy[ok].reshape(-1, 1, 2), self.camera_matrix, self.dist_coeffs, None, None, None, crit
+            )
+            out[ok] = und.reshape(-1, 2)
+        return out
+
+    def _from_normalised(self, uv):
+        uv = np.asarray(uv, dtype=float)
+        if self.dist_coeffs is None or len(uv) == 0:
+            return np.column_stack([self.cx + self.fx * uv[:, 0], self.cy + self.fy * uv[:, 1]])
+        import cv2
+
+        out = np.full(uv.shape, np.nan)
+        ok = np.all(np.isfinite(uv), axis=1)
+        if ok.any():
+            pts = np.column_stack([uv[ok], np.ones(ok.sum())]).reshape(-1, 1, 3)
+            proj, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs)
+            out[ok] = proj.reshape(-1, 2)
+        return out
+
+    # -- pixels <-> vectors --------------------------------------------------
+    def pixels_to_vectors(self, xy) -> np.ndarray:
+        """Unit vectors (n, 3) in the camera frame of pixel positions `xy` (n, 2) = (x, y) px."""
+        uv = self._normalised(xy)
+        v = np.column_stack([uv, np.ones(len(uv))])
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    def vectors_to_pixels(self, v) -> np.ndarray:
+        """Pixel positions (n, 2) = (x, y) of camera-frame vectors `v` (n, 3); NaN for z <= 0 (behind)."""
+        v = np.asarray(v, dtype=float)
+        if v.ndim == 1 and v.shape[0] == 3:
+            v = v[None, :]
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ShapeError(f"`v` must have shape (n, 3), got {v.shape}")
+        front = v[:, 2] > 0
+        z = np.where(front, v[:, 2], np.nan)
+        uv = v[:, :2] / z[:, None]
+        return self._from_normalised(uv)
+
+    # -- pixels <-> angles ------------------------------------------------------
+    def pixels_to_angles(self, xy) -> np.ndarray:
+        """Angles (n, 2) = (phi_x, phi_y), radians, of pixel positions (n, 2).
+
+        phi_x = atan((x - cx) p / f) = atan((x - cx)/fx) (after undistortion),
+        phi_y likewise: the angles of the ray's projections on the x-z and y-z
+        planes.
+        """
+        return np.arctan(self._normalised(xy))
+
+    def angles_to_pixels(self, phi) -> np.ndarray:
+        """Pixel positions (n, 2) of angles (n, 2) = (phi_x, phi_y), radians, |phi| < pi/2."""
+        phi = _as_points(phi, "phi")
+        return self._from_normalised(np.tan(phi))
+
+    def angle_between(self, xy1, xy2) -> np.ndarray:
+        """Angle (n,), radians, between the rays of pixel positions `xy1` and `xy2` (each (n, 2))."""
+        a = self.pixels_to_vectors(xy1)
+        b = self.pixels_to_vectors(xy2)
+        return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+
+    # -- sky ----------------------------------------------------------------------
+    def contains(self, xy, margin: float = 0.0) -> np.ndarray:
+        """Bool (n,): pixel positions inside the frame (centre within [-0.5 + margin, N - 0.5 - margin])."""
+        xy = _as_points(xy)
+        h, w = self.shape
+        with np.errstate(invalid="ignore"):
+            return (
+                (xy[:, 0] >= -0.5 + margin)
+                & (xy[:, 0] <= w - 0.5 - margin)
+                & (xy[:, 1] >= -0.5 + margin)
+                & (xy[:, 1] <= h - 0.5 - margin)
+            )
+
+    def project(self, ra, dec, attitude, *, margin: float = 0.0):
+        """Project sky directions to pixels.
+
+        Parameters
+        ----------
+        ra, dec : array_like of shape (n,)
+            Directions, radians (ICRS/J2000).
+        attitude : ndarray (3, 3), quaternion (4,), (ra_deg, dec_deg, roll_deg) or dict
+            See :func:`as_attitude_matrix`; ``v_cam = R @ v_icrs``.
+        margin : float, optional
+            Pixels a position must be inside the frame edge to count as on it.
+
+        Returns
+        -------
+        xy : ndarray of shape (n, 2)
+            (x, y) pixel positions; NaN for directions behind the camera.
+        on_frame : ndarray of bool, shape (n,)
+            True where the position lands on the frame.
+        """
+        R = as_attitude_matrix(attitude)
+        v = radec_to_vectors(ra, dec) @ R.T
+        xy = self.vectors_to_pixels(v)
+        return xy, self.contains(xy, margin) & np.all(np.isfinite(xy), axis=1)
+
+    def pixels_to_radec(self, xy, attitude):
+        """(ra, dec), radians, of pixel positions (n, 2) under `attitude`."""
+        R = as_attitude_matrix(attitude)
+        return vectors_to_radec(self.pixels_to_vectors(xy) @ R)

@@ -1,0 +1,214 @@
+"""CoG with systematic-error correction: full (LUT, paper Eq. 28) and linear (Eq. 42)."""
+
+from __future__ import annotations
+
+__all__ = ["CogLut", "CogLinear", "check_lut_invertible"]
+
+import numpy as np
+
+from ..errors import CalibrationError, ParameterError, check_odd_roi, check_positive
+from ..flags import Flag
+from ._batch import EstimatorBase, as_roi_batch
+from .cog import cog_with_flags
+
+
+def check_lut_invertible(sigma_psf: float, roi: int, *, n: int = 2001):
+    """Raise ParameterError unless delta_tot(x0) is strictly monotonic on [-1/2, 1/2].
+
+    This is the paper's criterion (Sec. 2.3 and Sec. 3.1): the total
+    systematic error of the CoG, theory.systematic_error (Eq. 24), must be
+    strictly monotonic over the central pixel for the LUT of Eq. 27 to be
+    invertible; for a Gaussian PSF that holds for sigma_psf >= about 0.425.
+    """
+    from .. import theory
+
+    x0 = np.linspace(-0.5, 0.5, int(n))
+    d = np.diff(np.asarray(theory.systematic_error(x0, sigma_psf, roi), dtype=float))
+    if not (np.all(d < 0) or np.all(d > 0)):
+        raise ParameterError(
+            f"`sigma_psf` = {sigma_psf!r} gives a CoG systematic error that is not strictly monotonic "
+            f"on [-1/2, 1/2] for a {roi}x{roi} ROI, so the LUT of Eq. 27 cannot be inverted; "
+            "use sigma_psf >= about 0.425 px (paper Sec. 2.3) or another estimator"
+        )
+
+
+def _batch_k(rois) -> int:
+    return as_roi_batch(rois).shape[-1]
+
+
+def _check_roi_matches(roi, k, what):
+    if roi is not None and k != roi:
+        raise CalibrationError(f"{what} was made for `roi` = {roi} but the batch has {k}x{k} ROIs")
+
+
+class CogLut(EstimatorBase):
+    """CoG with full systematic-error correction (unbiased estimator X_c,ub, paper Eq. 28).
+
+    The CoG of each axis is mapped through the inverse of the lookup table
+    f_lu(x0) = x0 + delta_tot(x0) (Eq. 27, with delta_tot of Eq. 24). The table
+    covers x0 in [-k/2, k/2]; the inverse is a linear interpolation with
+    linear extrapolation beyond the table and no clipping
+    (``shared/paper/NOTES.md``).
+
+    Parameters
+    ----------
+    sigma_psf : float, optional
+        PSF radius sigma_g in pixels (> 0) of the model LUT
+        (``startrack.calibration.find_lut("cog", PixelGaussian(sigma_psf), roi)``).
+        Required unless `lut` is given.
+    roi : int, optional
+        ROI size k the estimator is for. Batches with another k raise
+        CalibrationError. Default: taken from `lut`, else the model LUT is
+        built (and cached) for each k met.
+    lut : object, optional
+        Any table with ``apply(offsets (n, 2)) -> (n, 2)`` (and optionally
+        ``check_compatible(estimator, roi)``, ``valid_range``), e.g. a measured
+        or blind :class:`startrack.calibration.Lut`, used instead of the model one.
+
+    Raises
+    ------
+    ParameterError
+        `sigma_psf` not > 0, or one for which delta_tot is not strictly
+        monotonic on [-1/2, 1/2] (sigma_psf below about 0.425, the LUT is
+        not invertible), or neither `sigma_psf` nor `lut` given.
+    CalibrationError
+        A LUT made for another estimator or ROI size.
+
+    Notes
+    -----
+    Rows outside the table's measured range are extrapolated and flagged
+    LUT_EXTRAPOLATED (``with_flags``).
+
+    Examples
+    --------
+    >>> from startrack.psf import PixelGaussian
+    >>> est = CogLut(sigma_psf=0.6, roi=3)
+    >>> stamp = 1e4 * PixelGaussian(0.6).stamp([0.3], [-0.2], 3)
+    >>> est(stamp).round(6)
+    array([[ 0.3, -0.2]])
+    """
+
+    name = "cog_lut"
+
+    def __init__(self, *, sigma_psf=None, roi=None, lut=None):
+        if roi is not None:
+            roi = check_odd_roi("roi", roi, minimum=3)
+        if lut is None and sigma_psf is None:
+            raise ParameterError("`sigma_psf` is required (or pass a `lut`), got None")
+        if sigma_psf is not None:
+            check_positive("sigma_psf", sigma_psf)
+            sigma_psf = float(sigma_psf)
+        if lut is not None:
+            if not callable(getattr(lut, "apply", None)):
+                raise ParameterError(f"`lut` must have an apply(offsets) method, got {type(lut).__name__}")
+            lut_roi = getattr(lut, "roi", None)
+            if roi is None and lut_roi is not None:
+                roi = int(lut_roi)
+            if hasattr(lut, "check_compatible"):
+                if roi is None:
+                    raise ParameterError("`roi` is required with a `lut` that has no `roi` attribute")
+                lut.check_compatible("cog", roi)
+        elif roi is not None:
+            check_lut_invertible(sigma_psf, roi)
+        self.sigma_psf = sigma_psf
+        self.roi = roi
+        self._lut = lut
+        self._luts = {}
+        self._settings = {"sigma_psf": sigma_psf, "roi": roi}
+        if lut is not None:
+            self._settings["lut"] = lut
+
+    def lut_for(self, k: int):
+        """The LUT used for k x k ROIs (built from the model and cached when not given)."""
+        _check_roi_matches(self.roi, k, "`cog_lut`")
+        if self._lut is not None:
+            return self._lut
+        lut = self._luts.get(k)
+        if lut is None:
+            from ..calibration import find_lut
+            from ..psf import PixelGaussian
+
+            check_lut_invertible(self.sigma_psf, k)
+            lut = find_lut("cog", PixelGaussian(self.sigma_psf), k)
+            self._luts[k] = lut
+        return lut
+
+    def with_flags(self, rois, mask=None):
+        """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
+        xy, flags = cog_with_flags(rois, mask)
+        k = _batch_k(rois)
+        lut = self.lut_for(k)
+        if xy.shape[0] == 0:
+            return xy, flags
+        out = np.asarray(lut.apply(xy))
+        if out.shape != xy.shape:
+            raise CalibrationError(f"`lut.apply` returned shape {out.shape}; expected {xy.shape}")
+        rng = getattr(lut, "valid_range", None)
+        if rng is not None:
+            lo, hi = rng
+            with np.errstate(invalid="ignore"):
+                ext = ((xy < lo) | (xy > hi)).any(axis=1)
+            flags[ext] |= int(Flag.LUT_EXTRAPOLATED)
+        return out.astype(xy.dtype, copy=False), flags
+
+
+class CogLinear(EstimatorBase):
+    """CoG with linear systematic-error correction (paper Eq. 42).
+
+    X_c,lin = X_c / (1 + F_cut), with F_cut of Eq. 23 including the
+    second-order factor [1 + 1/(12 sigma_g^2)] (``theory.f_cut(sigma_psf, roi,
+    second_order=True)``; for sigma_g = 0.85 and a 3x3 ROI F_cut = -0.359).
+
+    Parameters
+    ----------
+    sigma_psf : float
+        PSF radius sigma_g in pixels, > 0.
+    roi : int, optional
+        ROI size the estimator is for; batches with another k raise
+        CalibrationError. Default: F_cut is computed for each k met.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> est = CogLinear(sigma_psf=0.85, roi=3)
+    >>> r = np.zeros((1, 3, 3)); r[0, 1, 1] = 1.0
+    >>> est(r)
+    array([[0., 0.]])
+    """
+
+    name = "cog_linear"
+
+    def __init__(self, *, sigma_psf, roi=None):
+        check_positive("sigma_psf", sigma_psf)
+        if roi is not None:
+            roi = check_odd_roi("roi", roi, minimum=3)
+        self.sigma_psf = float(sigma_psf)
+        self.roi = roi
+        self._gain = {}
+        self._settings = {"sigma_psf": self.sigma_psf, "roi": roi}
+        if roi is not None:
+            self.gain_for(roi)
+
+    def gain_for(self, k: int) -> float:
+        """1 / (1 + F_cut) for k x k ROIs."""
+        _check_roi_matches(self.roi, k, "`cog_linear`")
+        g = self._gain.get(k)
+        if g is None:
+            from .. import theory
+
+            fcut = float(theory.f_cut(self.sigma_psf, k, second_order=True))
+            if not (1.0 + fcut > 0):
+                raise ParameterError(
+                    f"`sigma_psf` = {self.sigma_psf!r} gives F_cut = {fcut:.4g} for a {k}x{k} ROI; "
+                    "the linear correction needs 1 + F_cut > 0"
+                )
+            g = 1.0 / (1.0 + fcut)
+            self._gain[k] = g
+        return g
+
+    def with_flags(self, rois, mask=None):
+        """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
+        xy, flags = cog_with_flags(rois, mask)
+        g = self.gain_for(_batch_k(rois))
+        xy *= xy.dtype.type(g)
+        return xy, flags

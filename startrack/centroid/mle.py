@@ -1,0 +1,162 @@
+"""Maximum-likelihood centroid under Poisson shot noise plus Gaussian pixel noise.
+
+Goes beyond the paper: where its estimators stay above the Cramer-Rao lower
+bound (Winick 1986; paper Sec. 5), this one reaches it.
+
+Likelihood
+----------
+A pixel holds d_ij = Poisson(mu_ij) + N(0, s^2), mu_ij = F f(x_i, x0)
+f(y_j, y0) + b (Eq. 4 pixel-integrated Gaussian, known sigma_psf; read
+noise s = `read_noise_e` known). The exact likelihood is a Poisson-Gaussian
+convolution (an infinite sum per pixel). We use the *shifted-Poisson*
+approximation (Snyder et al. 1993; Huang et al. 2013): d_ij + s^2 is treated
+as Poisson with mean mu_ij + s^2, so
+
+    log L = sum_ij (d_ij + s^2) log(mu_ij + s^2) - (mu_ij + s^2).
+
+Why this one rather than a Gaussian with variance mu + s^2:
+
+- its score, sum_ij (d_ij - mu_ij) / (mu_ij + s^2) dmu_ij/dtheta, is linear in
+  the data, so E[score] = 0 exactly under the true Poisson + Gaussian noise
+  (no bias from the approximation) and negative pixels need no special
+  treatment (no clipping: clipping d + s^2 at 0, as Huang et al. do, would
+  bias faint stars);
+- its Fisher matrix sum_ij dmu_a dmu_b / (mu_ij + s^2) is exactly the
+  information of the CRLB used by the paper and ``theory.crlb`` (Winick), and
+  because Var(d_ij) = mu_ij + s^2 exactly, the estimator's asymptotic
+  covariance equals its inverse: it is efficient against that bound. (The
+  Gaussian approximation adds a spurious information term (dmu)^2 / 2v^2 from
+  the variance's dependence on mu, which the real data do not carry.)
+  ``shared/paper/NOTES.md``: at s = 10 e- the exact Poisson-Gaussian bound
+  differs by under 0.5%.
+
+Solver
+------
+Fisher scoring (Newton with the expected Hessian, which is always positive
+definite, with a tiny Levenberg-Marquardt damping) over the whole batch at
+once, from the CoG; the separable model makes every derivative an outer
+product of 1-D profiles (see ``fit.separable_fit``).
+"""
+
+from __future__ import annotations
+
+__all__ = ["Mle"]
+
+import numpy as np
+
+from ..errors import check_nonnegative, check_positive
+from ._batch import EstimatorBase, prepare
+from .fit import _background_setting, _check_iter, _finish_fit, _start, fisher_matrix, separable_fit
+
+
+class Mle(EstimatorBase):
+    """Maximum-likelihood estimate of (x, y, flux, background) per ROI.
+
+    Parameters
+    ----------
+    sigma_psf : float
+        PSF radius sigma_g in pixels (> 0) of the pixel-integrated Gaussian.
+    read_noise_e : float
+        Gaussian pixel noise s_eta in electrons (>= 0). Default 10 e- (the paper's).
+        It must include any other signal-independent pixel noise.
+    background : "free" or float
+        "free" (default): the background b (e-/pixel above the subtracted
+        level) is fitted with the other three parameters; a number: b is
+        fixed to it (e.g. 0.0 for well background-subtracted ROIs).
+    tol : float
+        Convergence tolerance on the change of x and y per iteration, px (default
+        1e-4). Near the solution the scoring step shrinks at least ~10x per
+        iteration, so the error left after a step below `tol` is far below
+        it (noise-free spots are recovered to better than 1e-6 px).
+    max_iter : int
+        Iteration limit (default 30).
+
+    Notes
+    -----
+    See the module docstring for the likelihood and the solver. Flags: a
+    non-positive-definite Fisher matrix, a non-positive flux or a diverging
+    step -> FIT_FAILED; iteration limit -> NOT_CONVERGED; an estimate outside
+    the ROI -> LEFT_ROI; all with a NaN row, the rest of the batch unaffected.
+    :meth:`fit` also returns the flux, the background and the per-star CRLB
+    (from the Fisher matrix at the estimate, over the ROI's pixels).
+
+    References
+    ----------
+    Winick 1986, J. Opt. Soc. Am. A 3, 1809. Snyder, Hammoud & White 1993,
+    J. Opt. Soc. Am. A 10, 1014. Huang et al. 2013, Nat. Methods 10, 653.
+
+    Examples
+    --------
+    >>> from startrack.psf import PixelGaussian
+    >>> est = Mle(sigma_psf=0.6, read_noise_e=10.0)
+    >>> est(1e4 * PixelGaussian(0.6).stamp([0.25], [-0.4], 7)).round(6)
+    array([[ 0.25, -0.4 ]])
+    """
+
+    name = "mle"
+
+    def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=1e-4, max_iter=30):
+        check_positive("sigma_psf", sigma_psf)
+        check_nonnegative("read_noise_e", read_noise_e)
+        check_positive("tol", tol)
+        self.sigma_psf = float(sigma_psf)
+        self.read_noise_e = float(read_noise_e)
+        self.background = _background_setting(background)
+        self.tol = float(tol)
+        self.max_iter = _check_iter("max_iter", max_iter)
+        self._settings = {
+            "sigma_psf": self.sigma_psf, "read_noise_e": self.read_noise_e, "background": self.background,
+            "tol": self.tol, "max_iter": self.max_iter,
+        }
+
+    def fit(self, rois, mask=None, *, return_crlb: bool = True):
+        """Fit every ROI; return a dict of arrays.
+
+        Returns
+        -------
+        dict
+            ``xy`` (n, 2) offsets (x, y) in px; ``flux`` (n,) e-; ``background``
+            (n,) e-/pixel; ``crlb`` (n, 2): the Cramer-Rao bound on the standard
+            deviation of x and y (px) from the inverse Fisher matrix of all the
+            fitted parameters at the estimate (only if `return_crlb`);
+            ``n_iter`` (n,); ``flags`` (n,) int64. Failed rows are NaN.
+        """
+        data, good, flags = prepare(rois, mask)
+        n, k, _ = data.shape
+        xy0, flags, F0, b0 = _start(data, flags, self.background)
+        gmask = None if good.all() else good
+        free_b = self.background == "free"
+        res = separable_fit(
+            data, gmask, xy0[:, 0], xy0[:, 1], F0, np.full(n, b0), sigma=self.sigma_psf,
+            read_noise_e=self.read_noise_e, free_b=free_b, max_iter=self.max_iter, tol=self.tol,
+        )
+        xy, flags, nan = _finish_fit(res, flags, k, data.dtype)
+        out = {
+            "xy": xy,
+            "flux": np.where(nan, np.nan, res["F"]),
+            "background": np.where(nan, np.nan, res["b"]),
+            "n_iter": res["n_iter"],
+            "flags": flags,
+        }
+        if return_crlb:
+            crlb = np.full((n, 2), np.nan)
+            ok = ~nan
+            if ok.any():
+                J = fisher_matrix(
+                    res["x"][ok], res["y"][ok], res["F"][ok], res["b"][ok], k, sigma=self.sigma_psf,
+                    read_noise_e=self.read_noise_e, free_b=free_b, good=None if gmask is None else gmask[ok],
+                )
+                with np.errstate(invalid="ignore"):
+                    cov = np.linalg.inv(J)
+                    crlb[ok] = np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1]], axis=1))
+            out["crlb"] = crlb
+        return out
+
+    def crlb(self, rois, mask=None):
+        """Per-star CRLB on the standard deviation of (x, y), px, shape (n, 2); see :meth:`fit`."""
+        return self.fit(rois, mask)["crlb"]
+
+    def with_flags(self, rois, mask=None):
+        """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
+        r = self.fit(rois, mask, return_crlb=False)
+        return r["xy"], r["flags"]

@@ -1,0 +1,257 @@
+"""``startrack calibrate``: make calibration LUTs from the model, from frames with truth, or blind.
+
+Subcommands::
+
+    startrack calibrate model --estimator cog --sigma-psf 0.6 --roi 3 --out mylut
+    startrack calibrate measured FRAME... --truth CSV... --out mylut [--roi 3 --sigma-psf 0.6 --bins 50]
+    startrack calibrate blind FRAME... --out mylut [--roi 3 --estimator cog --histogram phases.png]
+    startrack calibrate show NAME_OR_PATH [--sigma-psf S]
+    startrack calibrate list
+
+``--out NAME`` writes ``NAME.npz`` and ``NAME.json``; ``startrack process
+FRAME --lut NAME`` uses the LUT. No science here: everything comes from
+:mod:`startrack.calibration`.
+"""
+
+from __future__ import annotations
+
+import json
+
+__all__ = ["register"]
+
+
+def _settings(pairs):
+    """``key=value`` strings -> dict (values parsed as JSON when they can be, else kept as strings)."""
+    from ..errors import ParameterError
+
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise ParameterError(f"`--set` takes key=value, got {p!r}")
+        k, v = p.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def _add_frame_options(p):
+    p.add_argument("frames", nargs="+", metavar="FRAME", help="frame files (PNG, TIFF, FITS)")
+    p.add_argument("--estimator", default="cog", help="raw estimator the LUT corrects (default cog)")
+    p.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size (odd, default 3)")
+    p.add_argument("--sigma-psf", default=None, metavar="S", help="PSF radius in px, or 'auto' (for detection/flux)")
+    p.add_argument("--threshold", type=float, default=5.0, help="detection threshold in noise units (default 5)")
+    p.add_argument("--background", choices=["global", "local"], default="global")
+    p.add_argument("--gain", type=float, default=1.0, metavar="E_PER_ADU", help="electrons per ADU (default 1)")
+
+
+def _add_out(p):
+    p.add_argument("--out", required=True, metavar="NAME", help="output LUT: writes NAME.npz and NAME.json")
+    p.add_argument("--json", action="store_true", help="print the LUT summary as JSON")
+
+
+def register(subparsers) -> None:
+    """Add the ``calibrate`` command and its subcommands to `subparsers`."""
+    p = subparsers.add_parser(
+        "calibrate",
+        help="make calibration LUTs (model, measured with truth, blind)",
+        description="Make a lookup table that removes a centroid estimator's systematic error (paper Eq. 27-28).",
+    )
+    sub = p.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda args: _no_sub(p))
+
+    m = sub.add_parser("model", help="LUT from noise-free model ROIs")
+    m.add_argument("--estimator", default="cog", help="registered estimator (default cog)")
+    m.add_argument("--sigma-psf", type=float, required=True, metavar="S", help="Gaussian PSF radius in px")
+    m.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size (odd, default 3)")
+    m.add_argument("--nodes", type=int, default=2001, help="table nodes over [-K/2, K/2] (default 2001)")
+    m.add_argument("--flux-e", type=float, default=1.0, help="star flux in e- (matters for thresholded estimators)")
+    m.add_argument("--y-phases", type=int, default=1, help="average over this many y0 phases (non-separable estimators)")
+    m.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="estimator settings, e.g. threshold=30")
+    _add_out(m)
+    m.set_defaults(func=_cmd_model)
+
+    me = sub.add_parser("measured", help="LUT from frames with truth tables")
+    _add_frame_options(me)
+    me.add_argument("--truth", nargs="+", required=True, metavar="CSV", help="one truth CSV per frame (x, y columns)")
+    me.add_argument("--bins", type=int, default=50, help="bins of true offset over [-1/2, 1/2] (default 50)")
+    me.add_argument("--smoothing", default="spline", help="'spline' (default), 'none' or a spline lambda")
+    _add_out(me)
+    me.set_defaults(func=_cmd_measured)
+
+    b = sub.add_parser("blind", help="LUT from star frames without truth (uniform sub-pixel phases)")
+    _add_frame_options(b)
+    b.add_argument("--nodes", type=int, default=None, help="table nodes (default: one per 20 samples, 11-101)")
+    b.add_argument("--asymmetric", action="store_true", help="do not assume a PSF symmetric in x -> -x")
+    b.add_argument("--min-snr", type=float, default=None, help="use only stars with SNR (Eq. 29) >= this")
+    b.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    b.add_argument("--histogram", default=None, metavar="PNG", help="write phase histograms before/after")
+    _add_out(b)
+    b.set_defaults(func=_cmd_blind)
+
+    s = sub.add_parser("show", help="print a LUT's metadata")
+    s.add_argument("lut", metavar="NAME_OR_PATH")
+    s.add_argument("--sigma-psf", type=float, default=None, help="member of a LUT family (shipped cog_roi3 ...)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_show)
+
+    ls = sub.add_parser("list", help="list the shipped LUTs")
+    ls.add_argument("--json", action="store_true")
+    ls.set_defaults(func=_cmd_list)
+
+
+def _no_sub(parser) -> int:
+    parser.print_help()
+    return 2
+
+
+def _summary(lut, paths=None) -> dict:
+    d = {
+        "estimator": lut.estimator,
+        "roi": lut.roi,
+        "method": lut.method,
+        "n_nodes": int(lut.true.size),
+        "n_samples": lut.n_samples,
+        "valid_range_px": list(lut.valid_range),
+        "true_range_px": list(lut.true_range),
+        "psf": lut.psf,
+    }
+    for k in ("n_dropped_nan", "n_dropped_range", "n_dropped_far", "n_frames", "n_excluded"):
+        if k in lut.meta:
+            d[k] = lut.meta[k]
+    if "uncertainty" in lut.meta:
+        d["uncertainty"] = {k: v for k, v in lut.meta["uncertainty"].items() if k != "node_se_px"}
+    if paths:
+        d["files"] = [str(p) for p in paths]
+    return d
+
+
+def _print(d: dict, as_json: bool):
+    if as_json:
+        print(json.dumps(d, indent=1, default=str))
+        return
+    for k, v in d.items():
+        if isinstance(v, dict):
+            print(f"{k}:")
+            for kk, vv in v.items():
+                print(f"  {kk}: {vv:.6g}" if isinstance(vv, float) else f"  {kk}: {vv}")
+        elif isinstance(v, list) and v and isinstance(v[0], float):
+            print(f"{k}: " + ", ".join(f"{x:.5f}" for x in v))
+        else:
+            print(f"{k}: {v}")
+
+
+def _sigma(value):
+    if value is None or value == "auto":
+        return value
+    return float(value)
+
+
+def _process_options(args) -> dict:
+    return {"threshold": args.threshold, "background": args.background, "gain_e_per_adu": args.gain}
+
+
+def _cmd_model(args) -> int:
+    from ..calibration import model_lut
+    from ..psf import PixelGaussian
+
+    lut = model_lut(
+        args.estimator,
+        PixelGaussian(args.sigma_psf),
+        args.roi,
+        n_nodes=args.nodes,
+        flux_e=args.flux_e,
+        n_y_phases=args.y_phases,
+        **_settings(args.set),
+    )
+    paths = lut.save(args.out)
+    _print(_summary(lut, paths), args.json)
+    return 0
+
+
+def _cmd_measured(args) -> int:
+    from ..calibration import measured_lut_from_frames
+    from ..errors import ParameterError
+
+    if len(args.truth) != len(args.frames):
+        raise ParameterError(f"`--truth` needs one CSV per frame: {len(args.frames)} frames, {len(args.truth)} CSVs")
+    smoothing = args.smoothing
+    if smoothing not in ("spline", "none"):
+        smoothing = float(smoothing)
+    lut = measured_lut_from_frames(
+        args.frames,
+        args.truth,
+        estimator=args.estimator,
+        roi=args.roi,
+        sigma_psf=_sigma(args.sigma_psf),
+        process=_process_options(args),
+        bins=args.bins,
+        smoothing=smoothing,
+    )
+    paths = lut.save(args.out)
+    _print(_summary(lut, paths), args.json)
+    return 0
+
+
+def _cmd_blind(args) -> int:
+    from ..calibration import blind_lut_from_frames, save_phase_histograms
+
+    lut, rep = blind_lut_from_frames(
+        args.frames,
+        estimator=args.estimator,
+        roi=args.roi,
+        sigma_psf=_sigma(args.sigma_psf),
+        process=_process_options(args),
+        min_snr=args.min_snr,
+        n_nodes=args.nodes,
+        symmetric=not args.asymmetric,
+        rng=args.seed,
+    )
+    paths = lut.save(args.out)
+    d = _summary(lut, paths)
+    for k in ("before", "after", "after_held_out"):
+        if k in rep:
+            d[f"flatness_{k}"] = {kk: rep[k][kk] for kk in ("chi2", "dof", "p_value", "n")}
+    if args.histogram:
+        import numpy as np
+
+        panels = {"raw CoG": np.concatenate(rep["offsets"])}
+        if "held_out_offsets" in rep:
+            panels["blind LUT, held-out frame"] = np.concatenate(rep["held_out_offsets"])
+        panels["blind LUT, in-sample"] = lut.apply(np.concatenate(rep["offsets"]))
+        d["histogram"] = str(save_phase_histograms(args.histogram, panels, title=f"{rep['n_stars']} stars"))
+    _print(d, args.json)
+    return 0
+
+
+def _cmd_show(args) -> int:
+    from ..calibration import load_lut
+
+    lut = load_lut(args.lut, sigma_psf=args.sigma_psf)
+    _print(_summary(lut), args.json)
+    return 0
+
+
+def _cmd_list(args) -> int:
+    from ..calibration import load_lut_family, shipped_luts
+    from ..errors import CalibrationError
+
+    rows = []
+    for name in shipped_luts():
+        try:
+            fam = load_lut_family(name)
+            rows.append({"name": name, "estimator": fam.estimator, "roi": fam.roi,
+                         "sigma_psf": [float(fam.sigma[0]), float(fam.sigma[-1]), int(fam.sigma.size)]})
+        except CalibrationError as exc:  # a single LUT, or a broken file: list it with the reason
+            rows.append({"name": name, "note": str(exc)})
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            if "sigma_psf" in r:
+                lo, hi, n = r["sigma_psf"]
+                print(f"{r['name']}: {r['estimator']} {r['roi']}x{r['roi']}, sigma_psf {lo:g}..{hi:g} ({n} values)")
+            else:
+                print(f"{r['name']}: {r['note']}")
+    return 0

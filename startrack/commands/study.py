@@ -1,0 +1,129 @@
+"""``startrack study``: run Monte Carlo studies and reproduce the paper's tables and figures."""
+
+from __future__ import annotations
+
+import json
+
+from ..errors import StudyError
+
+TARGETS = ("table2", "table1", "fig3", "fig4", "fig5", "fig6", "fig7")
+
+
+def _floats(text):
+    """'0.2:1.5:0.01' (inclusive range) or '1000,10000' -> list or range dict."""
+    text = text.strip()
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise StudyError(f"a range must be start:stop:step, got {text!r}")
+        try:
+            a, b, c = (float(p) for p in parts)
+        except ValueError:
+            raise StudyError(f"a range must be numbers start:stop:step, got {text!r}") from None
+        return {"start": a, "stop": b, "step": c}
+    try:
+        return [float(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise StudyError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _estimator(text):
+    """'name' or 'name:key=value,key=value' or 'label=name:key=value'."""
+    label = ""
+    if "=" in text.split(":")[0]:
+        label, text = text.split("=", 1)
+    name, _, rest = text.partition(":")
+    settings = {}
+    for item in filter(None, rest.split(",")):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise StudyError(f"estimator setting must be key=value, got {item!r} in {text!r}")
+        try:
+            settings[k.strip()] = json.loads(v)
+        except ValueError:
+            settings[k.strip()] = v
+    return {"name": name.strip(), "settings": settings, "label": label.strip()}
+
+
+def register(subparsers):
+    p = subparsers.add_parser("study", help="Monte Carlo studies and the paper's reproduction")
+    sub = p.add_subparsers(dest="study_command", metavar="SUBCOMMAND")
+
+    r = sub.add_parser("run", help="run (or resume) a study from a TOML file or a --grid")
+    r.add_argument("config", nargs="?", help="study configuration (TOML)")
+    r.add_argument("--grid", action="store_true", help="take the configuration from the options below")
+    r.add_argument("--scenario", default="acquisition", choices=["tracking", "acquisition"])
+    r.add_argument("--sigma", default="0.6", help="sigma_psf values, px: '0.4,0.6' or start:stop:step")
+    r.add_argument("--n-photons", default="1000", help="photon numbers Np, e-")
+    r.add_argument("--roi", default="3", help="odd ROI sizes, e.g. 3,5,7")
+    r.add_argument("--read-noise", default="10", help="pixel noise s_eta, e-")
+    r.add_argument("--estimator", action="append", default=None,
+                   help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value")
+    r.add_argument("--trials", type=int, default=10000, help="trials per cell")
+    r.add_argument("--block", type=int, default=10000, help="trials per task")
+    r.add_argument("--seed", type=int, default=0)
+    _common(r)
+    r.set_defaults(func=_run)
+
+    q = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
+    q.add_argument("target", choices=TARGETS)
+    q.add_argument("--quick", action="store_true", help="small version (under a minute)")
+    q.add_argument("--trials", type=int, default=None, help="override the trial count per cell")
+    _common(q)
+    q.set_defaults(func=_reproduce)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _common(p):
+    p.add_argument("--out", required=True, help="output folder (resumable)")
+    p.add_argument("--scheduler", default="local", choices=["local", "dask"])
+    p.add_argument("--address", default=None, help="address of an existing Dask scheduler")
+    p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+
+
+def _run(args) -> int:
+    from ..study import StudyConfig, load_config_toml, run_study
+
+    if args.config and args.grid:
+        raise StudyError("give either CONFIG.toml or --grid, not both")
+    if args.config:
+        cfg = load_config_toml(args.config)
+    elif args.grid:
+        cfg = StudyConfig(
+            scenario=args.scenario,
+            sigma_psf=_floats(args.sigma),
+            n_photons=_floats(args.n_photons),
+            roi=_floats(args.roi),
+            read_noise_e=_floats(args.read_noise),
+            estimators=[_estimator(e) for e in (args.estimator or ["cog"])],
+            n_trials=args.trials,
+            block_size=args.block,
+            seed=args.seed,
+        )
+    else:
+        raise StudyError("give a CONFIG.toml or --grid")
+    res = run_study(cfg, args.out, scheduler=args.scheduler, address=args.address, n_workers=args.workers,
+                    progress=not args.no_progress)
+    summary = {"out": args.out, "complete": res.complete, "rows": len(res.table), "tasks_run": res.n_tasks_run,
+               "wall_s": round(res.wall_s, 2), "results": f"{args.out}/results.csv", "minima": f"{args.out}/minima.csv"}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"study done in {res.wall_s:.1f} s: {len(res.table)} rows -> {args.out}/results.csv, {args.out}/minima.csv")
+    return 0
+
+
+def _reproduce(args) -> int:
+    from .._study_reproduce import reproduce
+
+    out = reproduce(args.target, args.out, quick=args.quick, n_trials=args.trials, scheduler=args.scheduler,
+                    address=args.address, n_workers=args.workers, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps({k: v for k, v in out.items() if k != "checks"} | {"checks": out.get("checks", {})}))
+    else:
+        print(f"{args.target}: report {out['report']} ({out['wall_s']:.1f} s)")
+        for name, ok in out.get("checks", {}).items():
+            print(f"  {'PASS' if ok['pass'] else 'FAIL'} {name}: {ok['detail']}")
+    return 0

@@ -1,0 +1,250 @@
+"""Detector model: from a mean-electron image to the frame a sensor records.
+
+:class:`Detector` applies, per pixel and in this order (all counts in
+electrons until the last two steps):
+
+1. mean electrons mu = signal + background_e + dark_current_e_s * exposure_s;
+2. shot noise: N ~ Poisson(mu);
+3. full-well saturation: N <- min(N, full_well_e);
+4. read noise: N + Normal(0, read_noise_e);
+5. gain and offset: ADU = N / gain_e_per_adu + offset_adu;
+6. rounding to the nearest integer and clipping to [0, 2^bit_depth - 1].
+
+The per-pixel variance before quantisation is therefore mu + read_noise_e^2
+(electrons^2); quantisation adds gain^2 / 12.
+"""
+
+from __future__ import annotations
+
+__all__ = ["Detector"]
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive
+
+
+def _check_shape(shape):
+    try:
+        h, w = (int(s) for s in shape)
+        ok = (h, w) == tuple(shape)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or h <= 0 or w <= 0:
+        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
+    return (h, w)
+
+
+@dataclass(frozen=True, eq=False)
+class Detector:
+    """An image sensor with shot noise, read noise, dark current, gain, offset, ADC and full well.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Frame shape (H, W), pixels.
+    read_noise_e : float
+        Read noise, electrons RMS per pixel; default 10 (the paper's value).
+    dark_current_e_s : float
+        Dark current, electrons / s / pixel; default 0.
+    exposure_s : float
+        Exposure time, s (scales the dark current; star and background
+        electrons are given per exposure); default 1.
+    background_e : float or ndarray (H, W)
+        Mean sky/stray-light background, electrons / pixel / exposure; a map
+        of the frame shape gives a gradient. Default 0.
+    gain_e_per_adu : float
+        Electrons per ADU; default 1.
+    offset_adu : float
+        Bias level added to every pixel, ADU; default 0 (pixels whose signal
+        falls below 0 ADU are clipped to 0: set an offset of a few read-noise
+        widths to keep the noise symmetric).
+    bit_depth : int
+        ADC bits, 1 to 32. Frames are uint8 up to 8 bits, uint16 up to 16 and
+        uint32 above. Default 16.
+    full_well_e : float
+        Full-well capacity, electrons; default inf (saturation then only
+        comes from the ADC range, 2^bit_depth - 1).
+    qe : float
+        Quantum efficiency in (0, 1], used by :meth:`photons_to_electrons`
+        (and by the sky renderer through it); :meth:`expose` takes electrons.
+
+    Examples
+    --------
+    >>> det = Detector((4, 4), read_noise_e=0, bit_depth=8)
+    >>> det.expose(np.full((4, 4), 10.0), rng=1).dtype
+    dtype('uint8')
+    """
+
+    shape: tuple
+    read_noise_e: float = 10.0
+    dark_current_e_s: float = 0.0
+    exposure_s: float = 1.0
+    background_e: object = 0.0
+    gain_e_per_adu: float = 1.0
+    offset_adu: float = 0.0
+    bit_depth: int = 16
+    full_well_e: float = float("inf")
+    qe: float = 1.0
+    _bg: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "shape", _check_shape(self.shape))
+        check_nonnegative("read_noise_e", self.read_noise_e)
+        check_nonnegative("dark_current_e_s", self.dark_current_e_s)
+        check_positive("exposure_s", self.exposure_s)
+        check_positive("gain_e_per_adu", self.gain_e_per_adu)
+        check_finite("offset_adu", self.offset_adu)
+        check_positive("full_well_e", self.full_well_e, allow_inf=True)
+        check_positive("qe", self.qe)
+        if self.qe > 1:
+            raise ParameterError(f"`qe` must be in (0, 1], got {self.qe!r}")
+        try:
+            bits = int(self.bit_depth)
+            ok = bits == self.bit_depth and 1 <= bits <= 32
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ParameterError(f"`bit_depth` must be an integer from 1 to 32, got {self.bit_depth!r}")
+        for name in ("read_noise_e", "dark_current_e_s", "exposure_s", "gain_e_per_adu", "offset_adu",
+                     "full_well_e", "qe"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "bit_depth", bits)
+        bg = np.asarray(self.background_e, dtype=float)
+        check_nonnegative("background_e", bg)
+        if bg.ndim == 0:
+            object.__setattr__(self, "background_e", float(bg))
+        elif bg.shape != self.shape:
+            raise ShapeError(f"`background_e` must be a number or an array of shape {self.shape}, got {bg.shape}")
+        else:
+            bg = bg.copy()
+            bg.setflags(write=False)
+            object.__setattr__(self, "background_e", bg)
+        object.__setattr__(self, "_bg", bg)
+
+    # -- derived ------------------------------------------------------------
+    @property
+    def dtype(self):
+        """Frame dtype: uint8 (<= 8 bits), uint16 (<= 16) or uint32."""
+        return np.uint8 if self.bit_depth <= 8 else np.uint16 if self.bit_depth <= 16 else np.uint32
+
+    @property
+    def max_adu(self) -> int:
+        """Largest ADC value, 2^bit_depth - 1."""
+        return (1 << self.bit_depth) - 1
+
+    @property
+    def saturation_adu(self) -> float:
+        """Level at and above which a pixel may be saturated (full well or ADC), ADU.
+
+        min(2^bits - 1, round(full_well_e / gain + offset)): pipelines flag
+        pixels >= this value.
+        """
+        fw = self.full_well_e / self.gain_e_per_adu + self.offset_adu
+        return float(min(self.max_adu, np.floor(fw + 0.5) if np.isfinite(fw) else np.inf))
+
+    @property
+    def dark_e(self) -> float:
+        """Mean dark electrons per pixel per exposure."""
+        return self.dark_current_e_s * self.exposure_s
+
+    def mean_background_e(self):
+        """Mean electrons per pixel without stars: background + dark (scalar or (H, W) array)."""
+        return self._bg + self.dark_e
+
+    def pixel_variance_e(self, mean_signal_e=0.0):
+        """Model variance of a pixel, electrons^2: signal + background + dark + read_noise^2 (no clipping)."""
+        return np.asarray(mean_signal_e, dtype=float) + self.mean_background_e() + self.read_noise_e**2
+
+    def photons_to_electrons(self, photons):
+        """Mean photoelectrons of `photons`: qe * photons."""
+        return self.qe * np.asarray(photons, dtype=float)
+
+    def adu_to_electrons(self, adu, *, subtract_background: bool = False) -> np.ndarray:
+        """Electrons (float64) of ADU values: (adu - offset) * gain, optionally minus background + dark."""
+        e = (np.asarray(adu, dtype=float) - self.offset_adu) * self.gain_e_per_adu
+        if subtract_background:
+            e = e - self.mean_background_e()
+        return e
+
+    def electrons_to_adu(self, electrons) -> np.ndarray:
+        """Mean ADU (float64, unrounded, unclipped) of electrons: e / gain + offset."""
+        return np.asarray(electrons, dtype=float) / self.gain_e_per_adu + self.offset_adu
+
+    # -- frames ---------------------------------------------------------------
+    def mean_image_e(self, mean_signal_e) -> np.ndarray:
+        """Mean electrons per pixel (float64): signal + background + dark."""
+        return self._check_signal(mean_signal_e) + self.mean_background_e()
+
+    def _check_signal(self, s):
+        s = np.asarray(s, dtype=float)
+        if s.shape != self.shape:
+            raise ShapeError(f"`mean_signal_e` must have the detector shape {self.shape}, got {s.shape}")
+        if not np.all(np.isfinite(s)) or s.min(initial=0.0) < 0:
+            raise ParameterError("`mean_signal_e` must be finite and >= 0 everywhere")
+        return s
+
+    def expose(self, mean_signal_e, rng=None) -> np.ndarray:
+        """Record a frame from the mean star signal.
+
+        Parameters
+        ----------
+        mean_signal_e : ndarray of shape (H, W)
+            Mean star electrons per pixel (>= 0), background excluded.
+        rng : int, Generator or None
+            Random source; ``np.random.default_rng(rng)``.
+
+        Returns
+        -------
+        ndarray of shape (H, W), dtype :attr:`dtype`
+            The ADU frame (steps 1-6 of the module docstring).
+        """
+        mu = self.mean_image_e(mean_signal_e)
+        return self._record(mu, np.random.default_rng(rng))
+
+    def noise_frame(self, rng=None) -> np.ndarray:
+        """A frame with no stars: background, dark, read noise, gain, offset, ADC."""
+        mu = np.broadcast_to(self.mean_background_e(), self.shape).astype(float)
+        return self._record(mu, np.random.default_rng(rng))
+
+    def _record(self, mu, rng):
+        e = rng.poisson(mu).astype(float)
+        if np.isfinite(self.full_well_e):
+            np.minimum(e, self.full_well_e, out=e)
+        if self.read_noise_e > 0:
+            e += rng.normal(0.0, self.read_noise_e, size=self.shape)
+        if self.gain_e_per_adu != 1.0:
+            e /= self.gain_e_per_adu
+        if self.offset_adu != 0.0:
+            e += self.offset_adu
+        np.rint(e, out=e)
+        np.clip(e, 0, self.max_adu, out=e)
+        return e.astype(self.dtype)
+
+    # -- description -------------------------------------------------------------
+    def describe(self) -> dict:
+        """JSON-serialisable settings (a background map is summarised by its mean; see :meth:`from_dict`)."""
+        bg = self.background_e
+        return {
+            "type": "Detector",
+            "shape": list(self.shape),
+            "read_noise_e": self.read_noise_e,
+            "dark_current_e_s": self.dark_current_e_s,
+            "exposure_s": self.exposure_s,
+            "background_e": float(bg) if np.ndim(bg) == 0 else {"map_mean": float(np.mean(bg))},
+            "gain_e_per_adu": self.gain_e_per_adu,
+            "offset_adu": self.offset_adu,
+            "bit_depth": self.bit_depth,
+            "full_well_e": self.full_well_e if np.isfinite(self.full_well_e) else "inf",
+            "qe": self.qe,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Detector":
+        """Detector from :meth:`describe` output (a scalar background only)."""
+        kw = {k: v for k, v in d.items() if k != "type"}
+        if isinstance(kw.get("background_e"), dict):
+            raise ParameterError("`background_e` map cannot be restored from a description; pass the map")
+        kw["full_well_e"] = float(kw.get("full_well_e", "inf"))
+        return cls(**kw)

@@ -1,0 +1,325 @@
+"""Frame and table files, and conversions to other tools' pixel conventions.
+
+- Frames: 8/16-bit PNG and 8/16-bit or float32 TIFF through OpenCV, FITS
+  through astropy (the ``[fits]`` extra). :func:`read_frame` returns a 2-D
+  array; colour images become grey by a documented rule. :func:`write_frame`
+  writes through a temporary file and a rename, so nothing is half-written.
+- Truth tables are CSV (:meth:`startrack.table.Table.to_csv`); render
+  settings are a JSON sidecar (:func:`write_sidecar`, :func:`read_sidecar`).
+  For a frame ``field.png`` they are ``field.truth.csv`` and ``field.json``
+  (:func:`sidecar_paths`).
+- Pixel conventions: ours is (x, y) = (column, row), 0-based, integers at
+  pixel centres. tetra3 / cedar-solve take centroids as (y, x) with (0.5, 0.5)
+  at the centre of the first pixel (:func:`to_tetra3_centroids`); FITS and
+  DS9 are 1-based (:func:`to_fits_pixels`).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "read_frame",
+    "write_frame",
+    "to_grey",
+    "sidecar_paths",
+    "write_sidecar",
+    "read_sidecar",
+    "write_truth",
+    "read_truth",
+    "to_tetra3_centroids",
+    "from_tetra3_centroids",
+    "to_fits_pixels",
+    "from_fits_pixels",
+    "FRAME_SUFFIXES",
+]
+
+import io as _io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FrameError, ParameterError, ShapeError, check_choice
+from .table import Table, atomic_write_bytes, atomic_write_text
+
+#: file suffixes :func:`read_frame` and :func:`write_frame` know
+FRAME_SUFFIXES = (".png", ".tif", ".tiff", ".fits", ".fit", ".fts")
+_FITS = (".fits", ".fit", ".fts")
+
+#: ITU-R BT.601 luma weights of (R, G, B)
+_LUMA = np.array([0.299, 0.587, 0.114])
+
+
+def to_grey(image, rule: str = "mean") -> np.ndarray:
+    """A 2-D frame from a 2-D, (H, W, 1), RGB or RGBA image (channels last, R first).
+
+    Parameters
+    ----------
+    image : ndarray
+        (H, W), (H, W, 1), (H, W, 3) RGB or (H, W, 4) RGBA.
+    rule : {'mean', 'luminance'}
+        ``'mean'`` (default): the unweighted mean of R, G and B, which keeps
+        the photon count of a colour sensor proportional to the light
+        whatever the star's colour; ``'luminance'``: ITU-R BT.601 luma
+        0.299 R + 0.587 G + 0.114 B. Alpha is ignored.
+
+    Returns
+    -------
+    ndarray
+        2-D frames are returned unchanged (same dtype, not copied); colour
+        frames become float64.
+
+    Raises
+    ------
+    FrameError
+        Any other shape.
+    """
+    check_choice("rule", rule, ("mean", "luminance"))
+    a = np.asarray(image)
+    if a.ndim == 2:
+        return a
+    if a.ndim == 3 and a.shape[2] == 1:
+        return a[:, :, 0]
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        rgb = a[:, :, :3].astype(float)
+        if rule == "mean":
+            return rgb.mean(axis=2)
+        return rgb @ _LUMA
+    raise FrameError(
+        f"`frame` must be 2-D, or an RGB/RGBA image (H, W, 3|4); got shape {a.shape}"
+    )
+
+
+def read_frame(path, *, colour: str = "mean") -> np.ndarray:
+    """Read a frame file as a 2-D array.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG, TIFF (or anything OpenCV reads), or FITS (.fits/.fit/.fts, first
+        HDU with 2-D data; needs astropy, the ``[fits]`` extra).
+    colour : {'mean', 'luminance'}
+        Rule for colour images, see :func:`to_grey`.
+
+    Returns
+    -------
+    ndarray of shape (H, W)
+        The stored values and dtype (uint8, uint16, float32 ...), unscaled
+        (a 12-bit frame stored in 16-bit words stays as stored); colour
+        images become float64 grey.
+
+    Raises
+    ------
+    FrameError
+        Missing, unreadable or corrupt file, or data that is not an image.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FrameError(f"cannot read frame `path`={str(path)!r}: no such file")
+    if path.suffix.lower() in _FITS:
+        return to_grey(_read_fits(path), colour)
+    import cv2
+
+    try:
+        buf = np.fromfile(path, dtype=np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    except (OSError, cv2.error) as exc:
+        raise FrameError(f"cannot read frame `path`={str(path)!r}: {exc}") from exc
+    if img is None:
+        raise FrameError(
+            f"cannot read frame `path`={str(path)!r}: not an image OpenCV can decode (corrupt or unknown format)"
+        )
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        # OpenCV gives BGR / BGRA: reorder to RGB(A)
+        img = img[:, :, [2, 1, 0] + ([3] if img.shape[2] == 4 else [])]
+    try:
+        return to_grey(img, colour)
+    except FrameError as exc:
+        raise FrameError(f"frame {str(path)!r}: {exc}") from None
+
+
+def _read_fits(path):
+    try:
+        from astropy.io import fits
+    except ImportError as exc:  # pragma: no cover - astropy is in the test extra
+        raise FrameError(f"reading FITS {str(path)!r} needs astropy: pip install 'startrack[fits]'") from exc
+    import warnings
+
+    try:
+        raw = path.read_bytes()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # astropy's verification warnings on odd headers
+            hdul = fits.open(_io.BytesIO(raw), memmap=False, lazy_load_hdus=False)
+        with hdul:
+            for hdu in hdul:
+                if hdu.data is not None and hdu.data.ndim >= 2:
+                    data = np.array(hdu.data)
+                    break
+            else:
+                raise FrameError(f"FITS file {str(path)!r} has no image data")
+    except FrameError:
+        raise
+    except Exception as exc:  # astropy raises OSError, ValueError, TypeError ... on corrupt files
+        raise FrameError(f"cannot read FITS frame `path`={str(path)!r}: {exc}") from exc
+    if data.ndim == 3 and data.shape[0] in (3, 4):  # FITS colour cubes are planes first
+        data = np.moveaxis(data, 0, -1)
+    return data.astype(data.dtype.newbyteorder("="))
+
+
+def write_frame(path, frame) -> Path:
+    """Write a 2-D frame, atomically (temporary file in the same folder, then rename).
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.png`` (uint8 or uint16), ``.tif``/``.tiff`` (uint8, uint16 or
+        float32; float64 is stored as float32), ``.fits`` (any numeric dtype;
+        needs astropy).
+    frame : ndarray of shape (H, W)
+
+    Returns
+    -------
+    Path
+        The path written.
+
+    Raises
+    ------
+    FrameError
+        Unsupported suffix or dtype for that format, or the encoder failed.
+    ShapeError
+        `frame` is not 2-D.
+    """
+    path = Path(path)
+    frame = np.asarray(frame)
+    if frame.ndim != 2:
+        raise ShapeError(f"`frame` must be 2-D (H, W), got shape {frame.shape}")
+    suffix = path.suffix.lower()
+    if suffix not in FRAME_SUFFIXES:
+        raise FrameError(f"`path` {str(path)!r} has suffix {suffix!r}; supported: {list(FRAME_SUFFIXES)}")
+    if suffix in _FITS:
+        try:
+            from astropy.io import fits
+        except ImportError as exc:  # pragma: no cover
+            raise FrameError("writing FITS needs astropy: pip install 'startrack[fits]'") from exc
+        bio = _io.BytesIO()
+        fits.PrimaryHDU(frame).writeto(bio)
+        atomic_write_bytes(path, bio.getvalue())
+        return path
+    import cv2
+
+    if suffix == ".png":
+        if frame.dtype not in (np.uint8, np.uint16):
+            raise FrameError(f"PNG frames must be uint8 or uint16, got `frame` dtype {frame.dtype}; use .tiff or .fits")
+        data = frame
+    else:
+        if frame.dtype in (np.uint8, np.uint16, np.float32):
+            data = frame
+        elif np.issubdtype(frame.dtype, np.floating):
+            data = frame.astype(np.float32)
+        else:
+            raise FrameError(f"TIFF frames must be uint8, uint16 or float, got `frame` dtype {frame.dtype}")
+    ok, enc = cv2.imencode(suffix, np.ascontiguousarray(data))
+    if not ok:  # pragma: no cover - OpenCV failure
+        raise FrameError(f"OpenCV could not encode the frame as {suffix}")
+    atomic_write_bytes(path, enc.tobytes())
+    return path
+
+
+# ---------------------------------------------------------------------------
+# truth tables and sidecars
+# ---------------------------------------------------------------------------
+def sidecar_paths(frame_path):
+    """(truth CSV path, JSON sidecar path) beside a frame: ``x.png`` -> ``x.truth.csv``, ``x.json``."""
+    p = Path(frame_path)
+    return p.with_suffix(".truth.csv"), p.with_suffix(".json")
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return str(obj)  # "inf"/"nan": JSON has no infinities
+    return obj
+
+
+def write_sidecar(path, settings: dict) -> Path:
+    """Write `settings` (plain types, numpy scalars and arrays allowed) as JSON, atomically.
+
+    Non-finite floats are stored as the strings ``"inf"``, ``"-inf"``, ``"nan"``.
+    """
+    if not isinstance(settings, dict):
+        raise ParameterError(f"`settings` must be a dict, got {type(settings).__name__}")
+    atomic_write_text(path, json.dumps(_jsonable(settings), indent=2, sort_keys=False) + "\n")
+    return Path(path)
+
+
+def read_sidecar(path) -> dict:
+    """Read a JSON sidecar written by :func:`write_sidecar`."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise FrameError(f"cannot read sidecar `path`={str(path)!r}: {exc}") from exc
+
+
+def write_truth(path, truth: Table) -> Path:
+    """Write a truth table as CSV, atomically."""
+    truth.to_csv(path)
+    return Path(path)
+
+
+def read_truth(path, *, required=("x", "y")) -> Table:
+    """Read a truth table CSV; ParameterError names any `required` column that is missing."""
+    return Table.from_csv(path, required=required)
+
+
+# ---------------------------------------------------------------------------
+# pixel conventions
+# ---------------------------------------------------------------------------
+def _xy(xy, name):
+    a = np.asarray(xy, dtype=float)
+    if a.ndim == 1 and a.shape[0] == 2:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ShapeError(f"`{name}` must have shape (n, 2), got {a.shape}")
+    return a
+
+
+def to_tetra3_centroids(xy) -> np.ndarray:
+    """Our (x, y) positions (n, 2) -> tetra3 / cedar-solve centroids (n, 2) = (y, x), first pixel centre at (0.5, 0.5).
+
+    Examples
+    --------
+    >>> to_tetra3_centroids([[0.0, 0.0], [10.0, 2.0]])
+    array([[ 0.5,  0.5],
+           [ 2.5, 10.5]])
+    """
+    a = _xy(xy, "xy")
+    return a[:, ::-1] + 0.5
+
+
+def from_tetra3_centroids(yx) -> np.ndarray:
+    """tetra3 centroids (n, 2) = (y, x), (0.5, 0.5) at the first pixel centre -> our (x, y) (n, 2)."""
+    a = _xy(yx, "yx")
+    return a[:, ::-1] - 0.5
+
+
+def to_fits_pixels(xy) -> np.ndarray:
+    """Our (x, y) -> FITS / DS9 1-based (x, y): the first pixel centre is (1, 1)."""
+    return _xy(xy, "xy") + 1.0
+
+
+def from_fits_pixels(xy) -> np.ndarray:
+    """FITS / DS9 1-based (x, y) -> our 0-based (x, y)."""
+    return _xy(xy, "xy") - 1.0

@@ -1,0 +1,209 @@
+"""Matplotlib figures of frames and results.
+
+Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot,
+no global state) with the Agg canvas, so they work headless; each function
+returns the figure and writes it when given a path. Other modules may append
+their own figure functions here.
+
+- :func:`overlay`: a frame with its detections, ROIs and flags.
+- :func:`error_vs_flux`: centroid error against true flux per estimator,
+  with the Cramer-Rao bound.
+"""
+
+from __future__ import annotations
+
+__all__ = ["overlay", "error_vs_flux", "save_figure"]
+
+from pathlib import Path
+
+import numpy as np
+
+from .flags import Flag, describe
+
+
+def _figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig, path, *, dpi: int = 110) -> Path:
+    """Write `fig` to `path` (format from the suffix) through a temporary file and a rename."""
+    import io as _io
+
+    from .table import atomic_write_bytes
+
+    path = Path(path)
+    buf = _io.BytesIO()
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    fig.savefig(buf, format=fmt, dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _stretch(frame):
+    """Display stretch: asinh of (frame - median) / robust sigma, clipped (a float32 copy)."""
+    from .detect import global_background
+
+    f = np.asarray(frame)
+    if f.ndim == 3:
+        from .io import to_grey
+
+        f = to_grey(f)
+    b = global_background(f)
+    lvl = b.level if np.isfinite(b.level) else 0.0
+    s = b.noise if np.isfinite(b.noise) and b.noise > 0 else 1.0
+    z = (f.astype(np.float32) - np.float32(lvl)) / np.float32(s)
+    z = np.arcsinh(np.nan_to_num(z, nan=0.0, posinf=1e6, neginf=-1e6) / 3.0)
+    return np.clip(z, -1.0, np.arcsinh(1e4 / 3.0))
+
+
+def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_labels: int = 40,
+            figsize=(8.0, 8.0), dpi: int = 110):
+    """Picture of a frame with detections, their ROIs and flags.
+
+    Parameters
+    ----------
+    frame : ndarray of shape (H, W)
+        The frame (shown with an asinh stretch around the background).
+    stars : Table
+        Output of :func:`startrack.pipeline.process_frame` (``x``, ``y``,
+        ``roi_x``, ``roi_y``, ``flags``).
+    roi : int, optional
+        ROI side drawn around each ROI centre (default ``stars.meta["roi"]``
+        or 3).
+    truth : Table, optional
+        True positions, drawn as small crosses.
+    path : str or Path, optional
+        Write the figure there (PNG, PDF, SVG by suffix).
+    title : str, optional
+    max_labels : int
+        Label at most this many flagged stars with their flag names.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Notes
+    -----
+    Green squares: ROIs of clean stars; orange: flagged stars (label lists
+    the flags); red circles: rows whose estimate failed (NaN). Crosses
+    (cyan): truth. Positions are pixel centres (imshow extent puts pixel
+    (0, 0) centre at 0, 0).
+    """
+    from matplotlib.collections import LineCollection
+
+    img = _stretch(frame)
+    h, w = img.shape
+    if roi is None:
+        roi = int(stars.meta.get("roi", 3)) if hasattr(stars, "meta") else 3
+    fig = _figure(figsize)
+    ax = fig.add_subplot()
+    ax.imshow(img, cmap="gray", origin="upper", interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    n = len(stars)
+    if n:
+        x = np.asarray(stars["x"], float)
+        y = np.asarray(stars["y"], float)
+        rx = np.asarray(stars["roi_x"], float)
+        ry = np.asarray(stars["roi_y"], float)
+        fl = np.asarray(stars["flags"]).astype(np.int64)
+        benign = int(Flag.UNMATCHED)
+        flagged = (fl & ~benign) != 0
+        half = roi / 2.0
+        x0, x1, y0, y1 = rx - half, rx + half, ry - half, ry + half
+        segs = np.stack(
+            [np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1),
+             np.stack([x0, y0], 1)], axis=1
+        )
+        colours = np.where(flagged[:, None], np.array([[1.0, 0.55, 0.0, 1.0]]), np.array([[0.2, 1.0, 0.2, 1.0]]))
+        ax.add_collection(LineCollection(segs, colors=colours, linewidths=0.8))
+        ok = np.isfinite(x) & np.isfinite(y)
+        ax.plot(x[ok], y[ok], "+", color="yellow", ms=4, mew=0.7, label="centroid")
+        failed = ~ok
+        if failed.any():
+            ax.plot(rx[failed], ry[failed], "o", mfc="none", mec="red", ms=8, label="failed")
+        lab = np.flatnonzero(flagged)[:max_labels]
+        for i in lab:
+            ax.annotate(describe(fl[i] & ~benign), (rx[i] + half, ry[i] - half), color="orange", fontsize=6,
+                        xytext=(2, 2), textcoords="offset points")
+        ax.plot([], [], "s", mfc="none", mec=(0.2, 1.0, 0.2), label=f"ROI {roi}x{roi}")
+        ax.plot([], [], "s", mfc="none", mec=(1.0, 0.55, 0.0), label="flagged")
+    if truth is not None and len(truth):
+        ax.plot(np.asarray(truth["x"], float), np.asarray(truth["y"], float), "x", color="cyan", ms=3, mew=0.6,
+                label="truth")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xlabel("x (column), px")
+    ax.set_ylabel("y (row), px")
+    ax.set_title(title or f"{n} detections")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
+    if path is not None:
+        save_figure(fig, path, dpi=dpi)
+    return fig
+
+
+def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title=None, figsize=(7.0, 4.8),
+                  dpi: int = 110, exclude_flags=None):
+    """Centroid x-error against true flux, one colour per estimator.
+
+    Parameters
+    ----------
+    results : dict of str -> Table
+        Estimator label -> star table made with truth (``truth_flux_e``,
+        ``err_x``, ``flags``).
+    crlb : (ndarray, ndarray), optional
+        (flux_e, sigma_x px) of the Cramer-Rao bound, drawn as a dashed line.
+    path : str or Path, optional
+        Write the figure there.
+    n_bins : int
+        Logarithmic flux bins for the RMS lines.
+    exclude_flags : int, optional
+        Stars with these bits are left out (default: failed, saturated, edge).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Points: |err_x| per star; lines: RMS of err_x per flux bin.
+    """
+    from .flags import BAD
+
+    if exclude_flags is None:
+        exclude_flags = int(BAD | Flag.SATURATED | Flag.EDGE)
+    fig = _figure(figsize)
+    ax = fig.add_subplot()
+    all_f = np.concatenate([np.asarray(t["truth_flux_e"], float) for t in results.values()] or [np.zeros(0)])
+    all_f = all_f[np.isfinite(all_f) & (all_f > 0)]
+    edges = None
+    if all_f.size:
+        edges = np.geomspace(all_f.min(), all_f.max() * 1.0001, n_bins + 1)
+    colours = [f"C{i}" for i in range(10)]
+    for i, (name, t) in enumerate(results.items()):
+        f = np.asarray(t["truth_flux_e"], float)
+        e = np.asarray(t["err_x"], float)
+        fl = np.asarray(t["flags"]).astype(np.int64)
+        m = np.isfinite(f) & np.isfinite(e) & ((fl & int(exclude_flags)) == 0) & (np.asarray(t["truth_id"]) >= 0)
+        c = colours[i % 10]
+        ax.plot(f[m], np.abs(e[m]), ".", color=c, ms=2.5, alpha=0.35)
+        if edges is not None and m.any():
+            idx = np.digitize(f[m], edges) - 1
+            cnt = np.bincount(idx, minlength=n_bins)[:n_bins]
+            ss = np.bincount(idx, weights=e[m] ** 2, minlength=n_bins)[:n_bins]
+            ok = cnt >= 3
+            centres = np.sqrt(edges[:-1] * edges[1:])
+            ax.plot(centres[ok], np.sqrt(ss[ok] / cnt[ok]), "-o", color=c, ms=3, label=f"{name} (RMS)")
+    if crlb is not None:
+        cf, cs = crlb
+        ax.plot(cf, cs, "k--", lw=1.2, label="CRLB")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("true flux Np, e-")
+    ax.set_ylabel("x error, px")
+    ax.set_title(title or "centroid error against flux")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    if path is not None:
+        save_figure(fig, path, dpi=dpi)
+    return fig

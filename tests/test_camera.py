@@ -1,0 +1,188 @@
+"""Camera geometry and attitude: round trips, conventions, and the real tetra3 frame."""
+
+import numpy as np
+import pytest
+
+from startrack.camera import (
+    Camera,
+    as_attitude_matrix,
+    attitude_matrix,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    radecroll_from_matrix,
+)
+from startrack.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
+from startrack.errors import ParameterError, ShapeError
+
+SHAPE = (768, 1024)
+ALT40 = dict(ra=172.3689268775693, dec=57.64932646183326, roll=303.4219960334409, fov=11.425367052646354)
+
+
+def test_focal_length_from_mm_and_pitch():
+    cam = Camera(focal_length_mm=35.3, pixel_pitch_um=6.9, shape=SHAPE)
+    assert cam.fx == pytest.approx(35.3e3 / 6.9, rel=1e-15)
+    assert cam.principal_point == ((1024 - 1) / 2, (768 - 1) / 2)
+    assert cam.focal_length_mm == pytest.approx(35.3)
+
+
+def test_from_fov_spans_outer_pixel_edges():
+    cam = Camera.from_fov(11.425367, SHAPE)
+    assert cam.fx == pytest.approx(512 / np.tan(np.radians(11.425367 / 2)), rel=1e-14)
+    assert cam.fov_deg() == pytest.approx(11.425367, abs=1e-12)
+    # the angle between the outer edges of the first and last column equals the FOV
+    edge = cam.angle_between([[-0.5, 383.5]], [[1023.5, 383.5]])[0]
+    assert np.degrees(edge) == pytest.approx(11.425367, abs=1e-10)
+    cy = Camera.from_fov(8.6, SHAPE, axis="y")
+    assert cy.fov_deg("y") == pytest.approx(8.6, abs=1e-12)
+
+
+@pytest.mark.parametrize("dist", [None, [0.05, -0.02, 1e-4, -2e-4, 0.01]])
+def test_pixel_vector_round_trip(dist):
+    cam = Camera(shape=SHAPE, focal_length_px=2000.0, principal_point=(510.2, 380.7), dist_coeffs=dist)
+    xy = np.random.default_rng(0).uniform([-0.5, -0.5], [1023.5, 767.5], (500, 2))
+    v = cam.pixels_to_vectors(xy)
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-15)
+    assert np.abs(cam.vectors_to_pixels(v) - xy).max() < 1e-9
+    assert np.abs(cam.angles_to_pixels(cam.pixels_to_angles(xy)) - xy).max() < 1e-9
+
+
+def test_axes_and_angles_convention():
+    cam = Camera(shape=SHAPE, focal_length_px=1000.0)
+    cx, cy = cam.principal_point
+    v = cam.pixels_to_vectors([[cx, cy], [cx + 100, cy], [cx, cy + 100]])
+    assert np.allclose(v[0], [0, 0, 1])
+    assert v[1, 0] > 0 and abs(v[1, 1]) < 1e-15  # +x towards increasing column
+    assert v[2, 1] > 0 and abs(v[2, 0]) < 1e-15  # +y towards increasing row
+    phi = cam.pixels_to_angles([[cx + 100, cy - 50]])[0]
+    assert phi == pytest.approx([np.arctan(0.1), np.arctan(-0.05)], abs=1e-15)
+
+
+def test_behind_camera_is_nan():
+    cam = Camera(shape=SHAPE, focal_length_px=1000.0)
+    xy = cam.vectors_to_pixels([[0, 0, -1], [0.1, 0, 1], [1, 0, 0]])
+    assert np.all(np.isnan(xy[0])) and np.all(np.isnan(xy[2]))
+    assert xy[1] == pytest.approx([cam.cx + 100, cam.cy])
+
+
+def test_distortion_matches_opencv_model_directly():
+    # a point at normalised (0.2, 0.1) with k1 only moves radially by (1 + k1 r^2)
+    k1 = 0.1
+    cam = Camera(shape=SHAPE, focal_length_px=1000.0, dist_coeffs=[k1, 0, 0, 0, 0])
+    xy = cam.vectors_to_pixels([[0.2, 0.1, 1.0]])[0]
+    r2 = 0.05
+    assert xy == pytest.approx([cam.cx + 1000 * 0.2 * (1 + k1 * r2), cam.cy + 1000 * 0.1 * (1 + k1 * r2)], abs=1e-9)
+
+
+def test_angle_between_matches_dot_product():
+    cam = Camera.from_fov(10.0, SHAPE)
+    a = np.array([[10.0, 20.0], [500.0, 300.0]])
+    b = np.array([[1000.0, 700.0], [500.5, 300.0]])
+    va, vb = cam.pixels_to_vectors(a), cam.pixels_to_vectors(b)
+    ref = np.arccos(np.clip(np.sum(va * vb, axis=1), -1, 1))
+    assert cam.angle_between(a, b) == pytest.approx(ref, rel=1e-6)
+    assert cam.angle_between(a[1:], b[1:])[0] == pytest.approx(0.5 / cam.fx, rel=1e-3)  # small angle, off axis
+
+
+def test_attitude_matrix_boresight_north_east():
+    ra, dec, roll = 40.0, 30.0, 0.0
+    R = attitude_matrix(ra, dec, roll)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-15) and np.linalg.det(R) == pytest.approx(1)
+    b = radec_to_vectors(np.radians(ra), np.radians(dec))[0]
+    assert np.allclose(R @ b, [0, 0, 1])
+    cam = Camera.from_fov(10.0, SHAPE)
+    centre = np.array(cam.principal_point)
+    # roll 0: a star slightly north is above the centre (smaller y), slightly east is left (smaller x)
+    xy, _ = cam.project(np.radians([ra, ra + 0.1]), np.radians([dec + 0.1, dec]), R)
+    north, east = xy - centre
+    assert north[1] < -10 and abs(north[0]) < 1e-6 * cam.fx
+    assert east[0] < -5 and abs(east[1]) < 0.1
+    # roll 90: north rotates counter-clockwise on the displayed image, to the left
+    xy, _ = cam.project(np.radians([ra]), np.radians([dec + 0.1]), attitude_matrix(ra, dec, 90.0))
+    d = xy[0] - centre
+    assert d[0] < -10 and abs(d[1]) < 1e-6 * cam.fx
+
+
+@pytest.mark.parametrize("ra,dec,roll", [(10.0, 20.0, 30.0), (359.0, -89.0, 300.0), (172.37, 57.65, 303.42)])
+def test_radecroll_and_quaternion_round_trip(ra, dec, roll):
+    R = attitude_matrix(ra, dec, roll)
+    assert radecroll_from_matrix(R) == pytest.approx((ra, dec, roll), abs=1e-9)
+    q = matrix_to_quaternion(R)
+    assert np.linalg.norm(q) == pytest.approx(1) and q[0] >= 0
+    assert np.abs(quaternion_to_matrix(q) - R).max() < 1e-14
+    assert np.abs(quaternion_to_matrix(-q) - R).max() < 1e-14
+    q_last = matrix_to_quaternion(R, scalar_first=False)
+    assert np.allclose(q_last, np.roll(q, -1))
+    assert np.allclose(as_attitude_matrix(q), R) and np.allclose(as_attitude_matrix((ra, dec, roll)), R)
+    # scipy as an independent reference of the quaternion <-> matrix convention
+    from scipy.spatial.transform import Rotation
+
+    assert np.allclose(Rotation.from_quat(q_last).as_matrix(), R, atol=1e-14)
+
+
+def _peaks_cog(img, threshold, half=3):
+    """Bright local maxima of a frame and their 7x7 centres of gravity above the median (test's own search)."""
+    import cv2
+
+    d = img.astype(float) - np.median(img)
+    mx = cv2.dilate(d, np.ones((2 * half + 1, 2 * half + 1)))
+    ys, xs = np.nonzero((d == mx) & (d > threshold))
+    keep = (xs >= half) & (xs < img.shape[1] - half) & (ys >= half) & (ys < img.shape[0] - half)
+    g = np.arange(-half, half + 1)
+    out = []
+    for x, y in zip(xs[keep], ys[keep]):  # a few dozen peaks
+        r = np.clip(d[y - half:y + half + 1, x - half:x + half + 1], 0, None)
+        out.append((x + (r.sum(0) * g).sum() / r.sum(), y + (r.sum(1) * g).sum() / r.sum()))
+    return np.array(out)
+
+
+def test_catalogue_projection_matches_real_tetra3_frame(real_dir):
+    """BSC stars projected with the published solution land within 1 px of the real frame's stars."""
+    import cv2
+
+    img = cv2.imread(str(real_dir / "tetra3_2019-07-29T204726_Alt40_Azi-45_Try1.tiff"), cv2.IMREAD_UNCHANGED)
+    assert img.shape == SHAPE
+    found = _peaks_cog(img, threshold=2000)
+    cat = apply_proper_motion(read_bsc5(), 2019.57)
+    cat = cat[np.flatnonzero(cat["mag"] < 6.0)]
+    cam = Camera.from_fov(ALT40["fov"], SHAPE)
+    xy, on = cam.project(cat["ra"], cat["dec"], (ALT40["ra"], ALT40["dec"], ALT40["roll"]), margin=5)
+    xy = xy[on]
+    assert len(xy) >= 10
+    d = np.linalg.norm(xy[:, None, :] - found[None, :, :], axis=2).min(axis=1)
+    assert np.all(d < 1.0), np.sort(d)
+    assert np.sqrt(np.mean(d**2)) < 0.5  # SOURCES.md: 0.2-0.4 px RMS with a pinhole model
+    # the mirrored roll convention puts them nowhere near
+    xy2, on2 = cam.project(cat["ra"], cat["dec"], (ALT40["ra"], ALT40["dec"], -ALT40["roll"]), margin=5)
+    d2 = np.linalg.norm(xy2[on2][:, None, :] - found[None, :, :], axis=2).min(axis=1)
+    assert np.median(d2) > 5
+
+
+def test_bad_inputs():
+    with pytest.raises(ParameterError, match="`shape`"):
+        Camera(focal_length_mm=35, pixel_pitch_um=6.9, shape=(0, 10))
+    with pytest.raises(ParameterError, match="`shape`"):
+        Camera(focal_length_mm=35, pixel_pitch_um=6.9, shape=(-3, 10))
+    with pytest.raises(ParameterError, match="`focal_length_mm`"):
+        Camera(focal_length_mm=-35, pixel_pitch_um=6.9, shape=SHAPE)
+    with pytest.raises(ParameterError, match="`pixel_pitch_um`"):
+        Camera(focal_length_mm=35, pixel_pitch_um=0, shape=SHAPE)
+    with pytest.raises(ParameterError, match="focal_length_mm"):
+        Camera(shape=SHAPE)
+    with pytest.raises(ParameterError, match="`fov_deg`"):
+        Camera.from_fov(0, SHAPE)
+    with pytest.raises(ParameterError, match="`axis`"):
+        Camera.from_fov(10, SHAPE, axis="z")
+    with pytest.raises(ShapeError, match="`xy`"):
+        Camera.from_fov(10, SHAPE).pixels_to_vectors(np.zeros((3, 3)))
+    with pytest.raises(ShapeError, match="`dist_coeffs`"):
+        Camera.from_fov(10, SHAPE, dist_coeffs=[0.1, 0.2, 0.3])
+    with pytest.raises(ParameterError, match="`dec_deg`"):
+        attitude_matrix(0, 95, 0)
+    with pytest.raises(ParameterError, match="`roll_deg`"):
+        attitude_matrix(0, 0, np.nan)
+    with pytest.raises(ParameterError, match="`R`"):
+        radecroll_from_matrix(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(ParameterError, match="`q`"):
+        quaternion_to_matrix([0, 0, 0, 0])
+    with pytest.raises(ShapeError, match="`attitude`"):
+        as_attitude_matrix([1.0, 2.0])
