@@ -19,8 +19,8 @@ Triangle candidates
 For three detections i, j, k with measured separations t_ij, t_ik, t_jk, the
 catalogue triples (a, b, c) with every side inside its window are found by a
 vectorised join: directed pairs (a, b) from the t_ij window joined on a with
-directed pairs (a, c) from the t_ik window, then (b, c) is looked up in the
-t_jk window. The survivors must agree with one common scale factor (the
+directed pairs (a, c) from the t_ik window (a counting sort on a), then the
+angle (b, c) is computed and kept if it lies in the t_jk window. The survivors must agree with one common scale factor (the
 field of view may be off by up to `scale_tolerance`, which stretches every
 angle alike, but the shape of the triangle must match to the centroid
 tolerance) and with the handedness of the detected triangle (the sky is
@@ -46,7 +46,8 @@ __all__ = ["PairTable", "pair_table", "triangle_candidates", "separation"]
 
 def separation(u, v) -> np.ndarray:
     """Angle (radians) between unit vectors `u` and `v` (..., 3), accurate at small angles."""
-    return 2.0 * np.arcsin(np.clip(np.linalg.norm(np.asarray(u) - np.asarray(v), axis=-1) / 2.0, 0.0, 1.0))
+    d = np.asarray(u, dtype=float) - np.asarray(v, dtype=float)
+    return 2.0 * np.arcsin(np.minimum(np.sqrt(np.einsum("...i,...i->...", d, d)) / 2.0, 1.0))
 
 
 class PairTable:
@@ -82,10 +83,6 @@ class PairTable:
         self.angle = ang[order]
         self.i = pairs[order, 0].astype(np.int32)
         self.j = pairs[order, 1].astype(np.int32)
-        # sorted undirected keys for membership tests: min * n + max
-        lo = np.minimum(self.i, self.j).astype(np.int64)
-        hi = np.maximum(self.i, self.j).astype(np.int64)
-        self._keys = lo * self.n_stars + hi
 
     def __len__(self) -> int:
         return len(self.angle)
@@ -102,10 +99,6 @@ class PairTable:
         i = self.i[s].astype(np.int64)
         j = self.j[s].astype(np.int64)
         return np.concatenate([i, j]), np.concatenate([j, i])
-
-    def keys(self, lo: float, hi: float) -> np.ndarray:
-        """Sorted undirected keys ``min * n + max`` of the pairs with separation in [lo, hi]."""
-        return np.sort(self._keys[self.window(lo, hi)])
 
 
 _CACHE: dict = {}
@@ -133,32 +126,27 @@ def pair_table(vectors, max_angle: float) -> PairTable:
     return table
 
 
-def _join(a1, b1, a2, c2):
-    """All (a, b, c) with (a, b) in the first list and (a, c) in the second (vectorised join on a)."""
-    order = np.argsort(a2, kind="stable")
-    a2s, c2s = a2[order], c2[order]
-    lo = np.searchsorted(a2s, a1, side="left")
-    hi = np.searchsorted(a2s, a1, side="right")
-    cnt = hi - lo
+def _join(a1, b1, a2, c2, n_stars):
+    """All (a, b, c) with (a, b) in the first list and (a, c) in the second (vectorised join on a).
+
+    A counting sort of the second list on a (star ids are < `n_stars`) gives each a its run of
+    partners without a binary search.
+    """
+    counts = np.bincount(a2, minlength=n_stars)
+    # stable sort; on int16 numpy uses a radix sort
+    order = np.argsort(a2.astype(np.int16) if n_stars < 2**15 else a2, kind="stable")
+    c2s = c2[order]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    cnt = counts[a1]
     total = int(cnt.sum())
     if total == 0:
         e = np.zeros(0, dtype=np.int64)
         return e, e, e
     rep = np.repeat(np.arange(len(a1)), cnt)
     # position inside each run: global index minus the run's start
-    starts = np.cumsum(cnt) - cnt
-    within = np.arange(total) - np.repeat(starts, cnt)
-    idx = np.repeat(lo, cnt) + within
+    run_start = np.cumsum(cnt) - cnt
+    idx = np.repeat(starts[a1] - run_start, cnt) + np.arange(total)
     return a1[rep], b1[rep], c2s[idx]
-
-
-def _member(keys_sorted, q):
-    """Bool mask: which of the int64 keys `q` are in the sorted array `keys_sorted`."""
-    if len(keys_sorted) == 0:
-        return np.zeros(len(q), dtype=bool)
-    pos = np.searchsorted(keys_sorted, q)
-    pos = np.minimum(pos, len(keys_sorted) - 1)
-    return keys_sorted[pos] == q
 
 
 def triangle_candidates(table: PairTable, det_vectors, *, abs_tol: float, scale_tolerance: float,
@@ -193,18 +181,18 @@ def triangle_candidates(table: PairTable, det_vectors, *, abs_tol: float, scale_
     tol = abs_tol + scale_tolerance * t
     a1, b1 = table.directed(t[0] - tol[0], t[0] + tol[0])
     a2, c2 = table.directed(t[1] - tol[1], t[1] + tol[1])
-    a, b, c = _join(a1, b1, a2, c2)
+    a, b, c = _join(a1, b1, a2, c2, table.n_stars)
     empty = (np.zeros((0, 3), dtype=np.int64), np.zeros(0), np.zeros(0))
     if len(a) == 0:
         return empty
-    n = table.n_stars
-    q = np.minimum(b, c) * n + np.maximum(b, c)
-    ok = _member(table.keys(t[2] - tol[2], t[2] + tol[2]), q)
-    a, b, c = a[ok], b[ok], c[ok]
+    # the third side, computed directly (cheaper than a lookup in the table)
+    v = table.vectors
+    t_bc = separation(v[b], v[c])
+    ok = np.abs(t_bc - t[2]) <= tol[2]
+    a, b, c, t_bc = a[ok], b[ok], c[ok], t_bc[ok]
     if len(a) == 0:
         return empty
-    v = table.vectors
-    tc = np.stack([separation(v[a], v[b]), separation(v[a], v[c]), separation(v[b], v[c])], axis=1)
+    tc = np.stack([separation(v[a], v[b]), separation(v[a], v[c]), t_bc], axis=1)
     # one common scale s = catalogue / measured (least squares), then the shape misfit
     s = (tc @ t) / (t @ t)
     misfit = np.abs(tc - s[:, None] * t[None, :]).max(axis=1)

@@ -228,6 +228,8 @@ def run_task(cfg: dict, task: dict) -> dict:
     `cfg` is the study's canonical configuration (:meth:`StudyConfig.to_dict`),
     `task` has ``sigma_psf, n_photons, read_noise_e, block, n``.
     """
+    if cfg["scenario"] == "frame":
+        return run_frame_task(cfg, task)
     sigma, n_ph, rn = task["sigma_psf"], task["n_photons"], task["read_noise_e"]
     rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
     rois_sizes = cfg["roi"]
@@ -251,3 +253,62 @@ def run_task(cfg: dict, task: dict) -> dict:
                 continue
             out["cells"][key] = error_stats(xy[:, 0] - tx)
     return out
+
+
+def run_frame_task(cfg: dict, task: dict) -> dict:
+    """Frame-level task: render whole frames and run them through ``pipeline.process_frame``.
+
+    The block's `n` stars of flux Np are spread over frames of
+    ``cfg["frame_stars"]`` stars each (uniform positions, a margin and a minimum
+    separation so that ROIs do not overlap), rendered with
+    :func:`startrack.render.render` on a 16-bit :class:`~startrack.detector.Detector`
+    (read noise s_eta, gain 1, an offset of 10 s_eta + 100 ADU so that no noise
+    is clipped, no background), and processed by :func:`startrack.pipeline.process_frame`
+    in acquisition mode (its own background estimate, detection, maximum
+    search and ROI cut). A star not detected, or whose estimate failed,
+    counts in ``n_failed``. Python loop over frames (each frame is a full
+    pipeline run).
+    """
+    from .detector import Detector
+    from .pipeline import process_frame
+    from .render import random_stars, render
+
+    sigma, n_ph, rn = task["sigma_psf"], task["n_photons"], task["read_noise_e"]
+    rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
+    shape = tuple(cfg["frame_shape"])
+    per = int(cfg["frame_stars"])
+    n = int(task["n"])
+    counts = [per] * (n // per) + ([n % per] if n % per else [])
+    kmax = max(cfg["roi"])
+    psf = PixelGaussian(sigma)
+    det = Detector(shape, read_noise_e=rn, offset_adu=10 * rn + 100, bit_depth=16)
+    acc = {}
+    off = np.zeros(4, dtype=np.int64)
+    for nst in counts:
+        stars = random_stars(nst, shape, (n_ph, n_ph), rng, margin=kmax + 3, min_separation=2 * kmax + 2)
+        frame, truth = render(stars, psf, det, rng)
+        for k in cfg["roi"]:
+            cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn}
+            for spec in cfg["estimators"]:
+                key = f"{spec['label']}|{k}"
+                est, reason = build_estimator(spec["name"], spec["settings"], cell)
+                if est is None:
+                    c = acc.setdefault(key, {"reason": reason, "n_failed": 0})
+                    c["n_failed"] += nst
+                    continue
+                st = process_frame(frame, estimator=est, roi=k, sigma_psf=sigma, read_noise_e=rn, truth=truth,
+                                   search_radius=cfg["search_radius"])
+                tid = np.asarray(st["truth_id"])
+                m = tid >= 0
+                # one detection per true star: keep the first (brightest) match of each
+                _, first = np.unique(tid[m], return_index=True)
+                sel = np.flatnonzero(m)[first]
+                s = error_stats(np.asarray(st["err_x"], float)[sel])
+                s["n_failed"] += nst - len(sel)
+                c = acc.setdefault(key, {"n_ok": 0, "n_failed": 0, "s1": 0.0, "s2": 0.0, "s4": 0.0})
+                for q in ("n_ok", "n_failed", "s1", "s2", "s4"):
+                    c[q] += s[q]
+                if k == cfg["roi"][0] and spec is cfg["estimators"][0]:
+                    d = np.asarray(st["roi_offset"])[sel]
+                    off += [int(np.sum(d == 0)), int(np.sum(d == 1)), int(np.sum(d == 2)), int(np.sum(d > 2))]
+    return {"offsets": off.tolist(), "cells": acc}

@@ -100,6 +100,7 @@ __all__ = [
     "track",
     "fit_camera",
     "match_stars",
+    "predict_catalogue",
     "false_match_probability",
     "solve_stars",
     "solve_frame",
@@ -642,11 +643,13 @@ class SolveResult:
     focal_length_px, k1 : float
         Fitted focal length (px) and radial distortion term (OpenCV k1).
     rms_arcsec : float
-        RMS angular residual of the inlier stars, arcsec.
+        RMS angular residual of the stars in the fit, arcsec.
     rms_px : (float, float)
-        RMS residual per axis (x, y), pixels.
+        RMS residual per axis (x, y) of the stars in the fit, pixels.
     n_matches : int
-        Inlier matched stars.
+        Catalogue stars matched to a detection within the match radius.
+    n_fit : int
+        Matched stars in the final fit (not flagged, not rejected as outliers).
     n_detections, n_predicted : int
         Detections used; catalogue stars predicted on the frame.
     p_false : float
@@ -680,6 +683,7 @@ class SolveResult:
     rms_arcsec: float = float("nan")
     rms_px: tuple = (float("nan"), float("nan"))
     n_matches: int = 0
+    n_fit: int = 0
     n_detections: int = 0
     n_predicted: int = 0
     p_false: float = 1.0
@@ -724,6 +728,7 @@ class SolveResult:
             "rms_arcsec": num(self.rms_arcsec),
             "rms_px": [num(self.rms_px[0]), num(self.rms_px[1])],
             "n_matches": int(self.n_matches),
+            "n_fit": int(self.n_fit),
             "n_detections": int(self.n_detections),
             "n_predicted": int(self.n_predicted),
             "p_false": float(self.p_false),
@@ -750,6 +755,19 @@ class SolveResult:
                 rows.append(row)
             d["matches"] = rows
         return d
+
+
+def predict_catalogue(result: SolveResult, stars: ReferenceStars | None = None, *, mag_limit=None) -> Table:
+    """Catalogue stars that land on the frame under a solution: ``cat_id``, ``mag``, ``x``, ``y`` (px).
+
+    `stars` defaults to the BSC at the result's epoch (V <= `mag_limit`, default 6.5).
+    """
+    if not result.solved:
+        return Table({"cat_id": np.zeros(0, np.int64), "mag": np.zeros(0), "x": np.zeros(0), "y": np.zeros(0)})
+    if stars is None:
+        stars = reference_stars(mag_limit=6.5 if mag_limit is None else mag_limit, epoch=result.epoch)
+    rows, xy = _predict(stars, np.asarray(result.rotation), result.lens)
+    return Table({"cat_id": stars.ids[rows], "mag": stars.mag[rows], "x": xy[:, 0], "y": xy[:, 1]})
 
 
 def _not_solved(reason, **kw) -> SolveResult:
@@ -800,14 +818,17 @@ def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pre
         }
     )
     n_in = int(np.count_nonzero(inl))
-    p_false = false_match_probability(n_in, n_pred, n_det, lens.shape[0] * lens.shape[1], radius,
+    n_match = len(det_xy)
+    p_false = false_match_probability(n_match, n_pred, n_det, lens.shape[0] * lens.shape[1], radius,
                                       n_fixed=n_fixed, n_trials=n_trials)
     ra, dec, roll = radecroll_from_matrix(R)
-    solved = n_in >= min_matches and p_false <= false_alarm
+    solved = n_match >= min_matches and p_false <= false_alarm and n_in >= 3
     if solved:
         reason = "solved"
-    elif n_in < min_matches:
-        reason = f"only {n_in} catalogue stars matched; at least `min_matches`={min_matches} are needed"
+    elif n_match < min_matches:
+        reason = f"only {n_match} catalogue stars matched; at least `min_matches`={min_matches} are needed"
+    elif n_in < 3:
+        reason = f"only {n_in} matched stars are usable for the fit (the others are flagged or outliers)"
     else:
         reason = f"false-match probability {p_false:.3g} is above `false_alarm`={false_alarm:g}"
     rms_px = (float(np.sqrt(np.mean(res[inl, 0] ** 2))), float(np.sqrt(np.mean(res[inl, 1] ** 2)))) if n_in else (
@@ -815,7 +836,7 @@ def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pre
     kw = dict(
         ra_deg=ra, dec_deg=dec, roll_deg=roll, fov_deg=lens.fov_deg(), focal_length_px=lens.focal_length_px,
         k1=lens.k1, rms_arcsec=float(np.sqrt(np.mean(ang[inl] ** 2))) if n_in else float("nan"), rms_px=rms_px,
-        n_matches=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false, matches=matches,
+        n_matches=n_match, n_fit=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false, matches=matches,
         rotation=R, shape=tuple(lens.shape), principal_point=(lens.cx, lens.cy), epoch=stars.epoch,
         n_hypotheses=n_hyp, time_s=time.perf_counter() - t0,
     )
@@ -1037,6 +1058,7 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
     tree = cKDTree(det_xy)
     area = float(h * w)
     nb = min(int(n_brightest), n_det)
+    n_check = min(3 * int(n_brightest), n_det)
     n_hyp = 0
     best = (0, 0, 1.0)  # matches, predicted, p of the best rejected hypothesis
     cat_v = stars.vectors
@@ -1055,15 +1077,18 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         body = np.concatenate([uv[None] * scale[:, None, None], np.ones((len(scale), 3, 1))], axis=2)
         body /= np.linalg.norm(body, axis=2, keepdims=True)
         R_all = _wahba_batch(body, cat_v[triples])
-        # pyramid check, vectorised over candidates: how many of the brightest detections land on a
-        # catalogue star; a candidate needs a fourth star beyond its own triangle to be verified in full
-        uv_b = (det_xy[:nb] - [lens0.cx, lens0.cy]) / f0
-        vb = np.concatenate([uv_b[None] * scale[:, None, None], np.ones((len(scale), nb, 1))], axis=2)
+        # pyramid check, vectorised over candidates: how many of the 3 n_brightest brightest detections
+        # land on a catalogue star; a candidate needs a fourth star beyond its own triangle to be verified
+        uv_b = (det_xy[:n_check] - [lens0.cx, lens0.cy]) / f0
+        vb = np.concatenate([uv_b[None] * scale[:, None, None], np.ones((len(scale), n_check, 1))], axis=2)
         vb /= np.linalg.norm(vb, axis=2, keepdims=True)
         sky = np.einsum("mji,mnj->mni", R_all, vb)  # R^T b for each candidate m, detection n
         chord = 2.0 * np.sin(0.5 * match_radius_px / f0)
-        d_sky, _ = stars.tree.query(sky.reshape(-1, 3), k=1, distance_upper_bound=chord)
-        n_bright = np.isfinite(d_sky).reshape(len(scale), nb).sum(axis=1)
+        d_sky, i_sky = stars.tree.query(sky.reshape(-1, 3), k=1, distance_upper_bound=chord)
+        # distinct catalogue stars hit per candidate (two detections of one star count once)
+        hit = np.where(np.isfinite(d_sky), i_sky, -1).reshape(len(scale), n_check)
+        hit = np.sort(hit, axis=1)
+        n_bright = ((hit[:, 1:] != hit[:, :-1]) & (hit[:, 1:] >= 0)).sum(axis=1) + (hit[:, 0] >= 0)
         n_hyp_done = n_hyp
         for m in np.flatnonzero(n_bright >= 4):
             n_hyp = n_hyp_done + m + 1

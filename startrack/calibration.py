@@ -532,7 +532,8 @@ def _read_pair(path_or_name):
             f"{list(KNOWN_FORMAT_VERSIONS)} (made by a newer startrack?)"
         )
     try:
-        with np.load(npz_path, allow_pickle=False) as z:
+        raw = npz_path.read_bytes()  # read whole: np.load on a broken file would leave it open
+        with np.load(_io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: np.array(z[k]) for k in z.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         raise CalibrationError(f"LUT table {str(npz_path)!r} cannot be read (truncated or corrupt): {exc}") from None
@@ -920,10 +921,11 @@ def measured_lut(
     zn = fit[blocks[:-1]]
     sen = np.sqrt(1.0 / np.add.reduceat(1.0 / se**2, blocks[:-1]))
     smooth_meta = {"smoothing": smoothing if isinstance(smoothing, str) else float(smoothing)}
+    smooth_info = {}
     true_nodes, meas_nodes = xn, zn
     if not (isinstance(smoothing, str) and smoothing == "none"):
         if isinstance(smoothing, str) and smoothing != "spline":
-            raise ParameterError(f"`smoothing` must be 'spline', 'none' or a float >= 0, got {smoothing!r}")
+            raise ParameterError(f"`smoothing` must be 'spline', 'none' or a float > 0, got {smoothing!r}")
         if xn.size >= 5:
             from scipy.interpolate import make_smoothing_spline
 
@@ -934,9 +936,9 @@ def measured_lut(
             if _first_not_increasing(zs) is None and np.all(np.isfinite(zs)):
                 true_nodes, meas_nodes = xs, zs
                 resid = (zn - xn - spl(xn)) / sen
-                smooth_meta["spline_chi2_per_node"] = float(np.mean(resid**2))
+                smooth_info["spline_chi2_per_node"] = float(np.mean(resid**2))
             else:  # the smooth curve is flat somewhere: keep the isotonic nodes (monotonic by construction)
-                smooth_meta["smoothing_fallback"] = "isotonic nodes (smoothed curve not strictly increasing)"
+                smooth_info["smoothing_fallback"] = "isotonic nodes (smoothed curve not strictly increasing)"
     meta = {
         "psf": psf.describe() if psf is not None else None,
         "method": "measured",
@@ -945,6 +947,7 @@ def measured_lut(
         "n_dropped_range": n_out,
         "n_pooled_blocks": int(blocks.size - 1),
         "node_se_rms_px": float(np.sqrt(np.mean(se**2))),
+        **smooth_info,
         "settings": _settings_meta(
             dict(
                 settings or {},
@@ -989,12 +992,19 @@ def blind_stars_needed(accuracy_px: float, *, symmetric: bool = True, kind: str 
         Target error of the LUT's true-offset map, in pixels.
     symmetric : bool
         The LUT symmetrises the sample (:func:`blind_lut` default).
-    kind : "rms" or "sup"
+    kind : "rms", "quantile" or "sup"
         "rms": expected RMS over the centre pixel (:func:`blind_lut_rms_theory`,
         n = 1/(24 eps^2) samples symmetric, 1/(6 eps^2) otherwise). "sup": the
         Dvoretzky-Kiefer-Wolfowitz bound sup |F_n - F| <= eps with probability
         1 - alpha, n = ln(2/alpha) / (2 eps^2) (conservative for the
         symmetrised LUT).
+
+        "quantile": the RMS error over the centre pixel stays below eps with
+        probability 1 - alpha. n eps^2 = q, the (1 - alpha) quantile of
+        sum_k Z_k^2 / (k pi)^2 (the bridge's Karhunen-Loeve sum; even k only
+        when symmetric), by a seeded Monte Carlo of that sum: q = 0.114
+        (symmetric) or 0.465 at alpha = 0.05 (a 0.003 px target:
+        2315 stars on average, 6430 for 95% confidence).
 
     Returns
     -------
@@ -1004,13 +1014,73 @@ def blind_stars_needed(accuracy_px: float, *, symmetric: bool = True, kind: str 
     eps = float(check_positive("accuracy_px", accuracy_px))
     if kind == "rms":
         n = 1.0 / ((24.0 if symmetric else 6.0) * eps**2)
+    elif kind == "quantile":
+        if not 0 < alpha < 1:
+            raise ParameterError(f"`alpha` must be in (0, 1), got {alpha!r}")
+        n = _bridge_msq_quantile(1.0 - alpha, symmetric) / eps**2
     elif kind == "sup":
         if not 0 < alpha < 1:
             raise ParameterError(f"`alpha` must be in (0, 1), got {alpha!r}")
         n = math.log(2.0 / alpha) / (2.0 * eps**2)
     else:
-        raise ParameterError(f"`kind` must be 'rms' or 'sup', got {kind!r}")
+        raise ParameterError(f"`kind` must be 'rms', 'quantile' or 'sup', got {kind!r}")
     return int(math.ceil(n / 2.0))
+
+
+def _bridge_msq_quantile(level: float, symmetric: bool, *, n_draws: int = 100_000, n_terms: int = 40) -> float:
+    """Quantile of int_0^1 B(p)^2 dp (B a Brownian bridge; odd modes removed when symmetric), by seeded Monte Carlo.
+
+    int B^2 = sum_k Z_k^2 / (k pi)^2 (Karhunen-Loeve, Z_k iid standard
+    normal); terms beyond `n_terms` are replaced by their mean.
+    """
+    k = np.arange(1, n_terms + 1, dtype=float)
+    if symmetric:
+        k = k[1::2]  # even k
+    lam = 1.0 / (k * np.pi) ** 2
+    total = (1.0 / 24.0) if symmetric else (1.0 / 6.0)
+    tail = total - lam.sum()
+    g = np.random.default_rng(20260101)
+    s = np.zeros(n_draws)
+    for j in range(0, lam.size, 50):  # in blocks of 50 terms: memory O(n_draws x 50)
+        s += (g.standard_normal((n_draws, lam[j:j + 50].size)) ** 2) @ lam[j:j + 50]
+    return float(np.quantile(s + tail, level))
+
+
+def _lin_extrap(x, xp, fp):
+    """np.interp with linear extrapolation beyond both ends."""
+    out = np.interp(x, xp, fp)
+    lo, hi = x < xp[0], x > xp[-1]
+    out[lo] = fp[0] + (x[lo] - xp[0]) * (fp[1] - fp[0]) / (xp[1] - xp[0])
+    out[hi] = fp[-1] + (x[hi] - xp[-1]) * (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
+    return out
+
+
+def _deconvolve_nodes(true_nodes, meas, noise, symmetric, *, iterations: int = 10, damping: float = 0.5):
+    """Blind-LUT nodes corrected for Gaussian measurement noise (see :func:`blind_lut`, `noise_px`).
+
+    Fixed-point iteration (inherently sequential, 10 steps): with the
+    current S-curve f, the model CDF G(z) = mean_t Phi((z - f(t)) / noise)
+    over t uniform in [-1/2, 1/2] gives model quantiles Q(p); f moves by
+    half the difference to the measured quantiles. Stops early rather than
+    return a table that is not strictly increasing.
+    """
+    from scipy.special import ndtr
+
+    p = true_nodes + 0.5
+    t = np.linspace(-0.5, 0.5, 1001)
+    zg = np.linspace(meas[0] - 6 * noise, meas[-1] + 6 * noise, 2001)
+    f = meas.copy()
+    for _ in range(int(iterations)):
+        ft = _lin_extrap(t, true_nodes, f)
+        g = ndtr((zg[:, None] - ft[None, :]) / noise).mean(axis=1)
+        g = np.maximum.accumulate(g + np.arange(g.size) * 1e-15)  # strictly increasing for the inversion
+        nxt = f + damping * (meas - np.interp(p, g, zg))
+        if symmetric:
+            nxt = 0.5 * (nxt - nxt[::-1])
+        if _first_not_increasing(nxt) is not None or not np.all(np.isfinite(nxt)):
+            break
+        f = nxt
+    return f
 
 
 def _blind_nodes(z_sorted_pool: np.ndarray, p: np.ndarray, symmetric: bool) -> np.ndarray:
@@ -1033,6 +1103,7 @@ def blind_lut(
     bootstrap: int = 100,
     alpha: float = 0.05,
     rng=None,
+    noise_px: float | None = None,
     psf=None,
     settings: dict | None = None,
 ) -> Lut:
@@ -1069,6 +1140,15 @@ def blind_lut(
         Level of the DKW bound reported.
     rng : int, Generator or None
         Randomness of the bootstrap.
+    noise_px : float, optional
+        Per-axis RMS noise of the raw estimator, px (e.g. from
+        ``theory.centroid_error(..., correction="none")`` without its
+        systematic part, or a simulation). When given, the noise broadening
+        is partly undone: the nodes are corrected by a damped fixed-point
+        deconvolution so that f_lu(U) + N(0, noise_px^2), U uniform on
+        [-1/2, 1/2], has the measured quantiles. In simulations this removes
+        half to two thirds of the edge bias; the rest comes from the soft
+        pixel edges of acquisition (wrong-ROI stars), which it does not model.
     psf, settings
         Recorded in the metadata only.
 
@@ -1143,7 +1223,11 @@ def blind_lut(
             f"{p[i + 1]:.3f} are equal, true offsets {true_nodes[i]:.4g} to {true_nodes[i + 1]:.4g} px): the blind "
             "LUT would not be invertible there; are the offsets quantised or from a saturated/flat source?"
         )
-    # uncertainty: bootstrap of the true-offset map at the table's measured nodes
+    raw_meas = meas
+    if noise_px is not None:
+        check_positive("noise_px", noise_px)
+        meas = _deconvolve_nodes(true_nodes, meas, float(noise_px), symmetric)
+    # uncertainty: bootstrap of the true-offset map at the table's (raw) quantile nodes
     unc = {
         "dkw_sup_px": math.sqrt(math.log(2.0 / alpha) / (2.0 * z.size)),
         "alpha": float(alpha),
@@ -1157,7 +1241,7 @@ def blind_lut(
         for r in range(b):
             zb = np.sort(zs[gen.integers(0, z.size, z.size)])
             qb = _blind_nodes(zb, p, symmetric)
-            reps[r] = np.interp(meas, qb, true_nodes)  # the replicate's true offset at our nodes
+            reps[r] = np.interp(raw_meas, qb, true_nodes)  # the replicate's true offset at our nodes
         node_se = reps.std(axis=0, ddof=1)
         unc.update(
             {
@@ -1182,6 +1266,7 @@ def blind_lut(
                 max_abs_offset=float(max_abs_offset),
                 min_samples=need,
                 bootstrap=b,
+                noise_px=None if noise_px is None else float(noise_px),
             )
         ),
         "version": LUT_FORMAT_VERSION,
@@ -1312,7 +1397,7 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
         One truth table per frame.
     exclude_flags : int, optional
         Stars with any of these flag bits are left out (default: edge,
-        saturated, masked, blended and the unusable bits).
+        saturated, masked, blended, hot-pixel and the unusable bits).
     **kwargs
         Passed to :func:`frame_offsets`.
 
@@ -1324,7 +1409,7 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
     from .flags import BAD, Flag
 
     if exclude_flags is None:
-        exclude_flags = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED)
+        exclude_flags = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED | Flag.HOT_PIXEL)
     frames = list(frames)
     truths = [None] * len(frames) if truths is None else list(truths)
     if len(truths) != len(frames):

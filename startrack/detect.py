@@ -16,7 +16,8 @@ Functions
     microseconds on a 2048 x 2048 frame).
 :func:`local_background`
     Block medians on a subsample, median-filtered against bright stars and
-    interpolated bicubically to a full-frame map, for frames with gradients.
+    interpolated (bilinearly by default) to a full-frame map, with a noise
+    map, for frames with gradients.
 :func:`find_maxima`
     Local maxima above a threshold (``cv2.dilate`` semantics), one per
     plateau, edge margin.
@@ -112,7 +113,7 @@ class Peaks:
     x, y : ndarray of int64, shape (n,)
         Column and row of each maximum pixel.
     value : ndarray of float64, shape (n,)
-        Frame value at the maximum (frame units).
+        Frame value at the maximum (frame units, from the frame as given).
     """
 
     x: np.ndarray
@@ -154,6 +155,40 @@ def _quantum(a):
     return max(g, 1)
 
 
+#: Gaussian quantile of 0.9: (Q90 - Q50) = 1.28155 sigma
+_Z90 = 1.2815515655446004
+
+#: fraction of samples at the minimum value above which a frame counts as clipped
+CLIP_FRACTION = 0.2
+
+
+def _quantiles(a, probs, *, integer: bool):
+    """Quantiles of the 1-D sample `a`; for integer data interpolated within the quantisation step."""
+    n = a.size
+    ranks = np.asarray(probs, dtype=np.float64) * n
+    kth = np.minimum(ranks.astype(np.int64), n - 1)
+    if not integer:
+        return np.partition(a, np.unique(kth))[kth].astype(np.float64), 0
+    q = _quantum(a)
+    lo = int(a.min())
+    span = (int(a.max()) - lo) // q + 1
+    if span <= 1 << 20:
+        # Histogram of the quantised values: O(n), no sort.
+        counts = np.bincount(((a - lo) // q).astype(np.intp), minlength=span)
+        cdf = np.cumsum(counts)
+        idx = np.minimum(np.searchsorted(cdf, ranks, side="right"), span - 1)
+        below = np.where(idx > 0, cdf[idx - 1], 0)
+        at = counts[idx]
+        vals = lo + q * idx.astype(np.float64)
+    else:
+        vals = np.partition(a, np.unique(kth))[kth].astype(np.float64)
+        below = np.array([np.count_nonzero(a < v) for v in vals])
+        at = np.array([np.count_nonzero(a == v) for v in vals])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(at > 0, (ranks - below) / np.maximum(at, 1), 0.5)
+    return vals - 0.5 * q + q * np.clip(frac, 0.0, 1.0), q
+
+
 def _robust_stats(a, *, integer: bool):
     """Median and robust sigma of the 1-D sample `a`.
 
@@ -161,33 +196,21 @@ def _robust_stats(a, *, integer: bool):
     distribution. For integer data the quantiles are interpolated within the
     quantisation step (the "grouped median"), which removes the bias a plain
     order statistic has when sigma is only a few steps.
+
+    A frame clipped at its low end (at least 20% of the samples at the
+    minimum value, e.g. a dark 8-bit frame whose noise is cut at 0) has a
+    meaningless lower quartile; then sigma = (Q90 - Q50) / 1.2816, from the
+    upper side only.
     """
-    n = a.size
-    ranks = np.array([0.25, 0.5, 0.75]) * n
-    if integer:
-        q = _quantum(a)
-        lo = int(a.min())
-        span = (int(a.max()) - lo) // q + 1
-        if span <= 1 << 20:
-            # Histogram of the quantised values: O(n), no sort.
-            counts = np.bincount(((a - lo) // q).astype(np.intp), minlength=span)
-            cdf = np.cumsum(counts)
-            idx = np.minimum(np.searchsorted(cdf, ranks, side="right"), span - 1)
-            below = np.where(idx > 0, cdf[idx - 1], 0)
-            at = counts[idx]
-            vals = lo + q * idx.astype(np.float64)
-        else:
-            kth = np.minimum(ranks.astype(np.int64), n - 1)
-            vals = np.partition(a, np.unique(kth))[kth].astype(np.float64)
-            below = np.array([np.count_nonzero(a < v) for v in vals])
-            at = np.array([np.count_nonzero(a == v) for v in vals])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            frac = np.where(at > 0, (ranks - below) / np.maximum(at, 1), 0.5)
-        q25, med, q75 = vals - 0.5 * q + q * np.clip(frac, 0.0, 1.0)
-    else:
-        kth = np.minimum(ranks.astype(np.int64), n - 1)
-        q25, med, q75 = np.partition(a, np.unique(kth))[kth].astype(np.float64)
+    vals, _ = _quantiles(a, (0.25, 0.5, 0.75, 0.9), integer=integer)
+    q25, med, q75, q90 = vals
+    if np.count_nonzero(a == a.min()) >= CLIP_FRACTION * a.size:
+        return float(med), float((q90 - med) / _Z90)
     return float(med), float((q75 - q25) * _IQR_TO_SIGMA)
+
+
+def _is_clipped(a) -> bool:
+    return a.size > 0 and np.count_nonzero(a == a.min()) >= CLIP_FRACTION * a.size
 
 
 def _subsample(frame, step, mask=None):
@@ -220,7 +243,8 @@ def global_background(frame, *, step=None, mask=None) -> Background:
     Background
         ``level`` = median, ``noise`` = (Q75 - Q25) / 1.349 = 1.4826 MAD for
         a symmetric distribution (robust against the sparse bright pixels of
-        stars). For integer frames the quantiles are interpolated within the
+        stars); for a frame clipped at its low end (>= 20% of the samples at
+        the minimum value) ``noise`` = (Q90 - Q50) / 1.2816 instead. For integer frames the quantiles are interpolated within the
         quantisation step (which may be larger than 1, e.g. 16 for 12-bit data
         shifted to 16 bits), so a noise of a few ADU is not biased by
         rounding. ``level`` is NaN when no pixel is usable.
@@ -249,7 +273,7 @@ def global_background(frame, *, step=None, mask=None) -> Background:
 
 
 def local_background(frame, *, block_size: int = 64, step=None, mask=None, filter_size: int = 3,
-                     interpolation: str = "cubic", noise_map: bool = False) -> Background:
+                     interpolation: str = "linear", noise_map: bool = True) -> Background:
     """Local background map: block medians, median-filtered, interpolated to every pixel.
 
     Parameters
@@ -268,11 +292,18 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
     filter_size : int
         Size of the median filter applied to the grid of block values (odd;
         1 = none), which removes blocks lifted by a bright star.
-    interpolation : {"cubic", "linear"}
-        How the block grid is interpolated to the full frame
-        (``cv2.resize``; block values sit at the block centres).
+    interpolation : {"linear", "cubic"}
+        How the block grid is interpolated to the full frame (``cv2.resize``;
+        block values sit at the block centres, and the grid is extended
+        linearly by one block beyond the frame so that a gradient continues
+        to the edges instead of flattening). Default "linear": exact on a
+        linear gradient; OpenCV's bicubic kernel (a = -0.75) is smoother but
+        not exact on a gradient (about 3% of the block-to-block step).
     noise_map : bool
-        Also return the per-pixel map of the block noise estimates.
+        Also return the per-pixel map of the block noise estimates (default
+        True: the detection threshold then follows a varying background
+        shot noise). Not for frames clipped at their low end (see
+        :func:`global_background`), which get the upper-side scalar noise.
 
     Returns
     -------
@@ -321,23 +352,68 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
         blocks[empty] = 0.0  # keep nanmedian quiet; replaced below
         med = np.nanmedian(blocks, axis=2)
         med[empty] = np.median(med[~empty])
-    if filter_size > 1 and min(nby, nbx) >= filter_size:
-        from scipy.ndimage import median_filter
-
-        med = median_filter(med, size=filter_size, mode="nearest")
+    med = _median_filter_grid(med, filter_size)
     inter = cv2.INTER_CUBIC if interpolation == "cubic" else cv2.INTER_LINEAR
-    grid = np.ascontiguousarray(med, dtype=np.float32)
-    level = cv2.resize(grid, (nbx * block_size, nby * block_size), interpolation=inter)[:h, :w]
-    noise = _difference_noise(frame, mask)
+    level = _upsample(med, block_size, h, w, inter)
+    sample = _subsample(frame, max(1, int(math.sqrt(h * w / GLOBAL_SAMPLES))), mask)
+    clipped = _is_clipped(sample)
+    if clipped:
+        # Differences and block IQRs of clipped pixels understate the noise: one
+        # upper-side estimate for the whole frame, no map.
+        noise = _robust_stats(sample, integer=np.issubdtype(sample.dtype, np.integer))[1]
+    else:
+        noise = _difference_noise(frame, mask)
     nmap = None
-    if noise_map:
+    if noise_map and not clipped:
         q25, q75 = np.nanpercentile(np.where(empty[:, :, None], np.nan, blocks), [25, 75], axis=2)
         sig = (q75 - q25) * _IQR_TO_SIGMA
         sig[empty | ~np.isfinite(sig)] = np.nanmedian(sig)
-        sig *= noise / np.median(sig)
-        nmap = cv2.resize(np.ascontiguousarray(sig, dtype=np.float32), (nbx * block_size, nby * block_size),
-                          interpolation=cv2.INTER_LINEAR)[:h, :w]
+        sig = _median_filter_grid(sig, filter_size)
+        sig = sig * (noise / np.median(sig))  # the level of the (unbiased) difference estimate
+        nmap = np.maximum(_upsample(sig, block_size, h, w, cv2.INTER_LINEAR), np.float32(0.0))
     return Background(np.ascontiguousarray(level), noise, "local", n_used, nmap)
+
+
+def _extend_linear(grid, n: int = 1):
+    """The grid with `n` rings of linearly extrapolated values (replicated along axes of length 1)."""
+    g = np.asarray(grid, dtype=np.float64)
+    for axis in (0, 1):
+        m = g.shape[axis]
+        steps = np.arange(1, n + 1, dtype=np.float64).reshape((-1, 1) if axis == 0 else (1, -1))
+        first, last = np.take(g, [0], axis), np.take(g, [-1], axis)
+        if m >= 2:
+            lo = first - (np.take(g, [1], axis) - first) * steps[::-1] if axis == 0 else \
+                first - (np.take(g, [1], axis) - first) * steps[:, ::-1]
+            hi = last + (last - np.take(g, [-2], axis)) * steps
+        else:
+            lo = np.repeat(first, n, axis=axis)
+            hi = np.repeat(last, n, axis=axis)
+        g = np.concatenate([lo, g, hi], axis=axis)
+    return g
+
+
+def _median_filter_grid(grid, size):
+    """Median filter of a block grid against star-lifted blocks, exact on linear gradients.
+
+    The grid is first extended by linear extrapolation, so that the window at
+    an edge sees the same symmetric neighbourhood as in the interior (a
+    "nearest" or "reflect" border biases a 2-D gradient at the edges).
+    """
+    if size <= 1 or min(grid.shape) < size:
+        return grid
+    from scipy.ndimage import median_filter
+
+    r = size // 2
+    g = median_filter(_extend_linear(grid, r), size=size, mode="nearest")
+    return g[r:-r, r:-r]
+
+
+def _upsample(grid, block_size, h, w, inter):
+    """Block grid (values at block centres) -> (h, w) float32 map; linear extrapolation beyond the outer centres."""
+    # One ring of linearly extrapolated blocks, so that gradients continue to the frame edge.
+    g = np.ascontiguousarray(_extend_linear(grid, 1), dtype=np.float32)
+    big = cv2.resize(g, (g.shape[1] * block_size, g.shape[0] * block_size), interpolation=inter)
+    return np.ascontiguousarray(big[block_size : block_size + h, block_size : block_size + w])
 
 
 def _difference_noise(frame, mask=None, samples: int = GLOBAL_SAMPLES):
@@ -436,7 +512,8 @@ def find_maxima(frame, level, *, radius: int = 2, edge_margin: int = 0, method: 
     frame : ndarray of shape (H, W)
         Frame values (any real dtype; NaN/inf must already be replaced).
         uint8, uint16, int16 and float32 are searched in place; other dtypes
-        through a float32 copy.
+        through a float32 copy (values equal in float32 then count as a
+        plateau).
     level : float or ndarray of shape (H, W)
         Detection level in frame units (e.g. :func:`threshold_level`).
     radius : int
@@ -492,8 +569,8 @@ def find_maxima(frame, level, *, radius: int = 2, edge_margin: int = 0, method: 
         cx, cy, vals = _merge_plateaus(cx, cy, vals, radius)
     if edge_margin:
         keep = (cx >= edge_margin) & (cy >= edge_margin) & (cx < w - edge_margin) & (cy < h - edge_margin)
-        cx, cy, vals = cx[keep], cy[keep], vals[keep]
-    return Peaks(cx, cy, vals.astype(np.float64))
+        cx, cy = cx[keep], cy[keep]
+    return Peaks(cx, cy, frame[cy, cx].astype(np.float64))
 
 
 def _merge_plateaus(cx, cy, vals, radius):
@@ -582,7 +659,7 @@ def extract_rois(frame, x, y, size: int):
         raise FrameError(f"`frame` is empty (shape {frame.shape}); cannot cut ROIs")
     rois = frame[np.clip(rows, 0, max(h - 1, 0))[:, :, None], np.clip(cols, 0, max(w - 1, 0))[:, None, :]]
     outside = ~(rin[:, :, None] & cin[:, None, :])
-    flags = np.where(outside.reshape(n, -1).any(axis=1), int(Flag.EDGE), 0).astype(np.int64)
+    flags = np.where(outside.reshape(n, size * size).any(axis=1), int(Flag.EDGE), 0).astype(np.int64)
     origin = np.stack([x - half, y - half], axis=1)
     return rois, outside, origin, flags
 

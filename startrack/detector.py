@@ -209,6 +209,7 @@ class Detector:
         return self._record(mu, np.random.default_rng(rng))
 
     def _record(self, mu, rng):
+        """Steps 2-6 on a valid mean-electron image `mu` (H, W) (used by the renderer without re-checks)."""
         e = rng.poisson(mu).astype(float)
         if np.isfinite(self.full_well_e):
             np.minimum(e, self.full_well_e, out=e)

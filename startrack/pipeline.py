@@ -128,30 +128,40 @@ def _make_estimator(estimator, *, sigma_psf, roi, read_noise_e, lut, extra):
     return est
 
 
-def _resolve_lut(lut):
+def _resolve_lut(lut, sigma_psf=None):
+    """A LUT object as given, or loaded from a file path / shipped name by ``calibration.load_lut``.
+
+    For a LUT family (e.g. the shipped ``cog_roi3``) the member for `sigma_psf` is taken.
+    """
     if lut is None or not isinstance(lut, (str, bytes)) and not hasattr(lut, "__fspath__"):
         return lut
     from . import calibration
 
     loader = getattr(calibration, "load_lut", None)
-    if loader is None:  # pragma: no cover - until calibration.load_lut exists
+    if loader is None:  # pragma: no cover - older calibration module
         raise ParameterError(f"`lut` {str(lut)!r}: loading LUT files needs startrack.calibration.load_lut")
-    return loader(lut)
+    try:
+        takes_sigma = "sigma_psf" in inspect.signature(loader).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        takes_sigma = False
+    return loader(lut, sigma_psf=sigma_psf) if takes_sigma and sigma_psf is not None else loader(lut)
 
 
-def _resolve_sigma(sigma_psf, frame):
+def _resolve_sigma(sigma_psf, frame, saturation=None):
+    """sigma_psf as a float (or None), fitting it on the frame for "auto" (``psf_fit.estimate_sigma``)."""
     if isinstance(sigma_psf, str):
         if sigma_psf != "auto":
             raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
         try:
             from .psf_fit import estimate_sigma
-        except ImportError:
+        except ImportError:  # pragma: no cover - psf_fit is part of the package
             raise ParameterError("`sigma_psf`='auto' needs startrack.psf_fit.estimate_sigma, which is not available") from None
-        sx, sy, info = estimate_sigma(frame)
+        sx, sy, info = estimate_sigma(frame, saturation=saturation)
         s = float(np.sqrt(sx * sy))
         if not np.isfinite(s) or s <= 0:
             raise ParameterError(f"`sigma_psf`='auto' could not estimate the PSF width from this frame (got {s!r})")
-        return s, {"sigma_x": float(sx), "sigma_y": float(sy), "info": info}
+        keep = {k: info[k] for k in ("n_fit", "n_candidates", "spread_x", "spread_y", "elongation") if k in info}
+        return s, {"sigma_x": float(sx), "sigma_y": float(sy), **keep}
     if sigma_psf is not None:
         check_positive("sigma_psf", sigma_psf)
         return float(sigma_psf), None
@@ -386,8 +396,10 @@ def process_frame(
         ROI side k, odd >= 3 (default 3).
     sigma_psf : float or "auto", optional
         PSF radius sigma_g, pixels, for the estimators that need it and for
-        the total-flux estimate; ``"auto"`` fits it on the frame
-        (``startrack.psf_fit.estimate_sigma``).
+        the total-flux estimate; ``"auto"`` fits it on the frame's bright
+        isolated stars (:func:`startrack.psf_fit.estimate_sigma`; the
+        geometric mean of its sigma_x and sigma_y; ``meta["sigma_psf_fit"]``
+        has the details).
     read_noise_e : float, optional
         Pixel noise for the estimators that model it (e.g. ``mle``), e- RMS.
         Default: the measured background noise (read noise and background
@@ -444,8 +456,9 @@ def process_frame(
           estimator failed (see ``flags``);
         - ``flux_e``: total electrons, the ROI sum divided by the fraction of
           a ``PixelGaussian(sigma_psf)`` at the estimated position that falls
-          on the ROI's kept pixels (paper Eq. 31); the ROI sum without
-          `sigma_psf`;
+          on the ROI's kept pixels (paper Eq. 31; floored at half the
+          fraction of a centred star); the plain ROI sum without `sigma_psf`
+          or when the estimate left the ROI;
         - ``peak``: brightest ROI pixel above background, e-;
         - ``snr``: Eq. 29, N'_p / sqrt(n_pix sigma^2 + N'_p) with N'_p the ROI
           sum and sigma the background noise (e-);
@@ -551,12 +564,13 @@ def process_frame(
         log.info("frame has no usable pixels: empty star table")
         return _empty_table(camera, truth, mode, meta)
     noise_e = noise_adu * gain_e_per_adu
-    sigma_val, sigma_info = _resolve_sigma(sigma_psf, frame)
-    if sigma_info is not None:
-        meta["sigma_psf_fit"] = sigma_info
-    meta["sigma_psf"] = sigma_val
+    if isinstance(sigma_psf, str) and sigma_psf != "auto":
+        raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
+    if sigma_psf is not None and not isinstance(sigma_psf, str):
+        check_positive("sigma_psf", sigma_psf)
     rn = float(read_noise_e) if read_noise_e is not None else float(noise_e)
     meta["read_noise_e"] = rn
+    meta["sigma_psf"] = sigma_psf
 
     # 2. acquisition or tracking ---------------------------------------------------------------
     t0 = time.perf_counter()
@@ -579,6 +593,14 @@ def process_frame(
     if len(cx) == 0:
         meta["timings_ms"] = dict(timings, total=(time.perf_counter() - t_start) * 1e3)
         return _empty_table(camera, truth, mode, meta)
+
+    # the PSF width, fitted on the frame for sigma_psf="auto" (once there is something to fit)
+    t0 = time.perf_counter()
+    sigma_val, sigma_info = _resolve_sigma(sigma_psf, frame, saturation)
+    if sigma_info is not None:
+        meta["sigma_psf_fit"] = sigma_info
+        timings["sigma_fit"] = (time.perf_counter() - t0) * 1e3
+    meta["sigma_psf"] = sigma_val
 
     # 3. ROIs in electrons above background ---------------------------------------------------
     t0 = time.perf_counter()
@@ -605,7 +627,7 @@ def process_frame(
     t0 = time.perf_counter()
     from .centroid import estimate_with_flags
 
-    est = _make_estimator(estimator, sigma_psf=sigma_val, roi=roi, read_noise_e=rn, lut=_resolve_lut(lut),
+    est = _make_estimator(estimator, sigma_psf=sigma_val, roi=roi, read_noise_e=rn, lut=_resolve_lut(lut, sigma_val),
                           extra=estimator_settings)
     est_mask = roi_mask if roi_mask.any() else None
     off, eflags = estimate_with_flags(est, rois_e, est_mask)
@@ -628,10 +650,14 @@ def process_frame(
     if sigma_val is not None:
         from .psf import PixelGaussian
 
-        okp = np.all(np.isfinite(off), axis=1) & (n_kept > 0)
+        okp = np.all(np.isfinite(off), axis=1) & (n_kept > 0) & ((flags & int(Flag.LEFT_ROI)) == 0)
         if okp.any():
-            frac = (PixelGaussian(sigma_val).stamp(off[okp, 0], off[okp, 1], roi) * kept[okp]).sum(axis=(1, 2))
-            flux[okp] = roi_sum[okp] / np.maximum(frac, 1e-3)
+            psf = PixelGaussian(sigma_val)
+            # The fraction at the estimated offset, floored at half the centred one so
+            # that a wild estimate of a faint detection cannot inflate its flux.
+            frac = (psf.stamp(off[okp, 0], off[okp, 1], roi) * kept[okp]).sum(axis=(1, 2))
+            floor = 0.5 * float(psf.box_fraction(roi)[0])
+            flux[okp] = roi_sum[okp] / np.maximum(frac, floor)
     timings["photometry"] = (time.perf_counter() - t0) * 1e3
 
     cols = {

@@ -62,7 +62,7 @@ def _stretch(frame):
 
 
 def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_labels: int = 40,
-            figsize=(8.0, 8.0), dpi: int = 110):
+            zoom="auto", zoom_size: int = 40, figsize=None, dpi: int = 110):
     """Picture of a frame with detections, their ROIs and flags.
 
     Parameters
@@ -82,6 +82,12 @@ def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_la
     title : str, optional
     max_labels : int
         Label at most this many flagged stars with their flag names.
+    zoom : "auto", None or (x, y)
+        Add a second panel magnifying `zoom_size` px around (x, y) pixels;
+        "auto": around the brightest star, for frames larger than 200 px
+        (where ROIs are too small to see in the full view).
+    zoom_size : int
+        Side of the magnified region, px.
 
     Returns
     -------
@@ -90,19 +96,50 @@ def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_la
     Notes
     -----
     Green squares: ROIs of clean stars; orange: flagged stars (label lists
-    the flags); red circles: rows whose estimate failed (NaN). Crosses
-    (cyan): truth. Positions are pixel centres (imshow extent puts pixel
-    (0, 0) centre at 0, 0).
+    the flags); red circles: rows whose estimate failed (NaN). Yellow plus:
+    centroids; cyan crosses: truth. Pixel (0, 0)'s centre is at (0, 0).
     """
-    from matplotlib.collections import LineCollection
-
     img = _stretch(frame)
     h, w = img.shape
     if roi is None:
         roi = int(stars.meta.get("roi", 3)) if hasattr(stars, "meta") else 3
+    if isinstance(zoom, str):
+        zoom = (float(stars["x"][0]), float(stars["y"][0])) if (zoom == "auto" and len(stars) and max(h, w) > 200
+                                                                and np.isfinite(stars["x"][0])) else None
+    if figsize is None:
+        figsize = (13.0, 7.0) if zoom is not None else (8.0, 8.0)
     fig = _figure(figsize)
-    ax = fig.add_subplot()
-    ax.imshow(img, cmap="gray", origin="upper", interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    if zoom is not None:
+        ax, axz = fig.subplots(1, 2, width_ratios=[1.6, 1.0])
+    else:
+        ax, axz = fig.add_subplot(), None
+    for a in (ax, axz):
+        if a is None:
+            continue
+        a.imshow(img, cmap="gray", origin="upper", interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        _draw_stars(a, stars, roi, truth, max_labels if a is ax else 0, legend=a is ax)
+        a.set_xlabel("x (column), px")
+        a.set_ylabel("y (row), px")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_title(title or f"{len(stars)} detections", fontsize=10)
+    if axz is not None:
+        from matplotlib.patches import Rectangle
+
+        zx, zy = zoom
+        half = zoom_size / 2.0
+        axz.set_xlim(zx - half, zx + half)
+        axz.set_ylim(zy + half, zy - half)
+        axz.set_title(f"zoom: {zoom_size} px around ({zx:.1f}, {zy:.1f})", fontsize=10)
+        ax.add_patch(Rectangle((zx - half, zy - half), zoom_size, zoom_size, fill=False, ec="magenta", lw=1.0))
+    if path is not None:
+        save_figure(fig, path, dpi=dpi)
+    return fig
+
+
+def _draw_stars(ax, stars, roi, truth, max_labels, legend):
+    from matplotlib.collections import LineCollection
+
     n = len(stars)
     if n:
         x = np.asarray(stars["x"], float)
@@ -125,8 +162,7 @@ def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_la
         failed = ~ok
         if failed.any():
             ax.plot(rx[failed], ry[failed], "o", mfc="none", mec="red", ms=8, label="failed")
-        lab = np.flatnonzero(flagged)[:max_labels]
-        for i in lab:
+        for i in np.flatnonzero(flagged)[:max_labels]:
             ax.annotate(describe(fl[i] & ~benign), (rx[i] + half, ry[i] - half), color="orange", fontsize=6,
                         xytext=(2, 2), textcoords="offset points")
         ax.plot([], [], "s", mfc="none", mec=(0.2, 1.0, 0.2), label=f"ROI {roi}x{roi}")
@@ -134,15 +170,8 @@ def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_la
     if truth is not None and len(truth):
         ax.plot(np.asarray(truth["x"], float), np.asarray(truth["y"], float), "x", color="cyan", ms=3, mew=0.6,
                 label="truth")
-    ax.set_xlim(-0.5, w - 0.5)
-    ax.set_ylim(h - 0.5, -0.5)
-    ax.set_xlabel("x (column), px")
-    ax.set_ylabel("y (row), px")
-    ax.set_title(title or f"{n} detections")
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
-    if path is not None:
-        save_figure(fig, path, dpi=dpi)
-    return fig
+    if legend:
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
 
 
 def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title=None, figsize=(7.0, 4.8),

@@ -352,6 +352,40 @@ class Airy(PSF):
             out[sl] = np.einsum("mjiqp,q,p->mji", val, wt, wt)
         return out
 
+    def as_image_psf(self, oversampling: int | None = None, size: int | None = None) -> "ImagePSF":
+        """A fast tabulated version: an :class:`ImagePSF` of this Airy pattern.
+
+        The intensity is band-limited (optical cutoff 1 / w cycles per pixel),
+        so point samples at spacing 1 / `oversampling` with ``oversampling >
+        2 / w`` determine it; ImagePSF then integrates over pixels exactly (in
+        Fourier space) and interpolates with cubic splines. The image covers a
+        ``size x size`` pixel square (default ``stamp_size() + 4``) and carries
+        the ensquared energy of that square, so stamps keep the right flux.
+
+        Parameters
+        ----------
+        oversampling : int, optional
+            Default ``max(16, ceil(12 / w))``, capped at 64 (the cubic-spline
+            interpolation, not the sampling theorem, sets it).
+        size : int, optional
+            Side of the tabulated square, pixels (odd).
+
+        Notes
+        -----
+        Stamps agree with :meth:`stamp` to about 1e-5 of the flux per pixel at
+        the defaults (tested, < 3e-5), and their sums to about 1e-5; they cost
+        about the same as a PixelGaussian's (tens of times less than
+        :meth:`stamp`).
+        """
+        w = self.scale_px
+        o = int(min(64, max(16, np.ceil(12.0 / w)))) if oversampling is None else int(oversampling)
+        size = self.stamp_size() + 4 if size is None else check_odd_roi("size", size)
+        n = size * o  # samples cover [-size/2, size/2] px
+        g = (np.arange(n + 1) - n / 2.0) / o
+        r = np.hypot(g[None, :], g[:, None])
+        img = self.intensity(r)
+        return ImagePSF(img, o, total=self.ensquared_energy(size))
+
     def describe(self) -> dict:
         return {
             "type": "Airy",
@@ -379,6 +413,10 @@ class ImagePSF(PSF):
     centre : (float, float), optional
         (x, y) position of the PSF centre in `image` sample coordinates
         (column, row); default the image centre ((N - 1)/2, (M - 1)/2).
+    total : float, optional
+        Fraction of the star's light that the image holds, in (0, 1]; default
+        1 (the image is normalised to this sum). Use it when the image is a
+        truncated PSF with wide wings (as :meth:`Airy.as_image_psf` does).
 
     Notes
     -----
@@ -405,7 +443,7 @@ class ImagePSF(PSF):
     True
     """
 
-    def __init__(self, image, oversampling: int, *, centre=None):
+    def __init__(self, image, oversampling: int, *, centre=None, total: float = 1.0):
         from scipy import ndimage
 
         from .errors import ParameterError, ShapeError
@@ -425,7 +463,11 @@ class ImagePSF(PSF):
         else:
             cx, cy = (float(v) for v in centre)
             check_finite("centre", [cx, cy])
-        img = img / img.sum()
+        check_positive("total", total)
+        if total > 1:
+            raise ParameterError(f"`total` must be in (0, 1], got {total!r}")
+        self.total = float(total)
+        img = img * (self.total / img.sum())
         pad = 2 * o + 4
         img = np.pad(img, pad)
         # box of one detector pixel, applied in Fourier space: multiply by sinc(u) sinc(v), u and v
@@ -469,13 +511,13 @@ class ImagePSF(PSF):
         check_positive("fraction", fraction)
         kmax = 2 * int(np.ceil(self._extent_px / 2.0)) + 1
         for k in range(3, kmax + 1, 2):
-            if self.stamp([0.0], [0.0], k).sum() >= 1.0 - fraction:
+            if self.stamp([0.0], [0.0], k).sum() >= self.total * (1.0 - fraction):
                 return k
         return kmax
 
     def describe(self) -> dict:
         d = {"type": "ImagePSF", "oversampling": self.oversampling, "centre": list(self._user_centre),
-             "image_shape": list(self._image.shape)}
+             "total": self.total, "image_shape": list(self._image.shape)}
         if self._image.size <= 10_000:
             d["image"] = self._image.tolist()
         return d

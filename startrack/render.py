@@ -176,7 +176,7 @@ def psf_from_dict(d: dict) -> PSF:
     if kind == "ImagePSF":
         if "image" not in d:
             raise ParameterError("`psf` ImagePSF description has no image (too large to store); pass the PSF")
-        return ImagePSF(np.asarray(d["image"]), d["oversampling"], centre=d.get("centre"))
+        return ImagePSF(np.asarray(d["image"]), d["oversampling"], centre=d.get("centre"), total=d.get("total", 1.0))
     raise ParameterError(f"`psf` type must be one of ['Airy', 'ImagePSF', 'PixelGaussian'], got {kind!r}")
 
 
@@ -294,9 +294,10 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
             cols[extra] = stars[extra]
     cols["flags"] = flags
     truth = Table(cols, {"psf": psf.describe(), "detector": detector.describe()})
+    mean = signal + detector.mean_background_e()  # finite and >= 0 by construction: no re-validation
     if not noise:
-        return signal + detector.mean_background_e(), truth
-    return detector.expose(signal, rng), truth
+        return mean, truth
+    return detector._record(mean, np.random.default_rng(rng)), truth
 
 
 # ---------------------------------------------------------------------------

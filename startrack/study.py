@@ -23,6 +23,16 @@ Scenarios (ROI level)
     Sec. 5.2, Fig. 6c/d). The error is measured against the true centre
     relative to the chosen ROI centre. One patch serves every ROI size.
 
+Scenario (frame level)
+----------------------
+``"frame"``
+    Whole frames (``frame_shape``, ``frame_stars`` stars of flux Np each,
+    uniform positions) rendered by :func:`startrack.render.render` and
+    processed by :func:`startrack.pipeline.process_frame` (background
+    estimate, detection, maximum search, ROI cut, estimator); errors against
+    the truth table. Stars not detected count as failed. ``n_trials`` counts
+    stars.
+
 Work is split into tasks of ``block_size`` trials of one (sigma_psf, Np,
 s_eta) group. Every task draws from its own ``SeedSequence(seed,
 spawn_key=(cell key words..., block))``, so the results are the same
@@ -37,8 +47,8 @@ Examples
 >>> cfg = StudyConfig(scenario="tracking", sigma_psf=[0.6], n_photons=[1e4],
 ...                   roi=[3], estimators=["cog"], n_trials=2000, seed=1)
 >>> res = run_study(cfg)
->>> round(float(res.table["rms_x"][0]), 2)
-0.03
+>>> round(float(res.table["rms_x"][0]), 2)   # Eq. 38 gives 0.039 px
+0.04
 """
 
 from __future__ import annotations
@@ -72,7 +82,7 @@ from .table import Table, atomic_write_text
 
 log = logging.getLogger(__name__)
 
-SCENARIOS = ("tracking", "acquisition")
+SCENARIOS = ("tracking", "acquisition", "frame")
 
 #: version of the task format; part of the configuration hash
 ENGINE_VERSION = 1
@@ -199,6 +209,10 @@ class StudyConfig:
         Root seed (>= 0).
     search_radius : int
         Maximum-search half width m for acquisition, px (>= 1).
+    frame_shape : (int, int)
+        Frame (H, W) of the frame scenario, px (ignored otherwise).
+    frame_stars : int
+        Stars per frame of the frame scenario (ignored otherwise).
     """
 
     scenario: str = "acquisition"
@@ -211,6 +225,8 @@ class StudyConfig:
     block_size: int = 10000
     seed: int = 0
     search_radius: int = 3
+    frame_shape: tuple = (128, 128)
+    frame_stars: int = 16
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
@@ -241,10 +257,21 @@ class StudyConfig:
         if isinstance(sr, bool) or not isinstance(sr, (int, np.integer)) or sr < 1:
             raise StudyError(f"`search_radius` must be an integer >= 1, got {sr!r}")
         object.__setattr__(self, "search_radius", int(sr))
+        try:
+            fs = tuple(int(v) for v in self.frame_shape)
+        except (TypeError, ValueError):
+            fs = ()
+        if len(fs) != 2 or min(fs) < 16:
+            raise StudyError(f"`frame_shape` must be (H, W) with H, W >= 16, got {self.frame_shape!r}")
+        object.__setattr__(self, "frame_shape", fs)
+        fst = self.frame_stars
+        if isinstance(fst, bool) or not isinstance(fst, (int, np.integer)) or fst < 1:
+            raise StudyError(f"`frame_stars` must be an integer >= 1, got {fst!r}")
+        object.__setattr__(self, "frame_stars", int(fst))
 
     # -- serialisation ------------------------------------------------------
     def to_dict(self) -> dict:
-        return {
+        d = {
             "engine": ENGINE_VERSION,
             "scenario": self.scenario,
             "sigma_psf": list(self.sigma_psf),
@@ -257,6 +284,10 @@ class StudyConfig:
             "seed": self.seed,
             "search_radius": self.search_radius,
         }
+        if self.scenario == "frame":  # only then part of the configuration (and its hash)
+            d["frame_shape"] = list(self.frame_shape)
+            d["frame_stars"] = self.frame_stars
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "StudyConfig":

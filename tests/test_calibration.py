@@ -415,22 +415,40 @@ def test_blind_lut_error_matches_brownian_bridge_theory(model06):
             ms.append(np.mean(e**2))
         assert np.mean(ms) * n == pytest.approx(lim, rel=0.15)
         assert blind_lut_rms_theory(n, symmetric=symmetric) == pytest.approx(np.sqrt(lim / n))
+        if symmetric:  # the 95% point of n * MSE from the repetitions vs the bridge's (0.115); +-25% from 150 reps
+            assert np.quantile(ms, 0.95) * n == pytest.approx(cal._bridge_msq_quantile(0.95, True), rel=0.25)
 
 
 def test_blind_stars_needed():
     assert blind_stars_needed(0.003) == 2315  # 1 / (24 * 0.003^2) / 2
     assert blind_stars_needed(0.001, symmetric=False) == 83334
     assert blind_stars_needed(0.01, kind="sup", alpha=0.05) == int(np.ceil(np.log(40) / (2e-4) / 2))
+    # 95% quantile of the squared RMS error: the Karhunen-Loeve sum, checked against the blind LUT itself below
+    assert blind_stars_needed(0.003, kind="quantile", alpha=0.05) == pytest.approx(6420, rel=0.01)
     with pytest.raises(ParameterError, match="`kind`"):
         blind_stars_needed(0.01, kind="max")
 
 
-def test_blind_lut_noise_broadening_is_small(model06):
-    # the noise convolved into the measured distribution biases the LUT; at Np = 1e3 (sigma_x ~ 0.04 px) it
-    # stays below the sampling error of 4000 stars; 40000 stars resolve it
+def test_blind_lut_noise_broadening_sits_at_the_pixel_edges(model06):
+    # Noise convolved into the measured distribution biases the blind LUT where the density of the
+    # measured offsets steps: at the pixel edges. Np = 1e3 (sigma_x = 0.034 px): with 2e5 stars the bias
+    # is 0.0038 px RMS over the pixel, 0.0003 px for |x0| <= 0.4 (notes/readme_calibration.md); 40000 stars
+    # (sampling error 0.0007 px) resolve it.
     meas, _ = acquisition_offsets(40000, PSF06, 3, 1e3, rng=12)
     e = blind_lut(meas, bootstrap=0).error_against(model06)
-    assert rms(e) < 0.003
+    x = np.linspace(-0.5, 0.5, e.size)
+    assert rms(e[np.abs(x) <= 0.4]) < 0.0015
+    assert 0.002 < rms(e) < 0.006
+    assert np.abs(e[np.abs(x) > 0.45]).max() > 0.01  # the edge bias, about 0.6 sigma_x at |x0| = 1/2
+    # given the per-axis noise (here measured against truth, 0.034 px), the deconvolution removes much of it
+    meas_c, true_c = acquisition_offsets(20000, PSF06, 3, 1e3, rng=15)
+    inside = np.all(np.abs(true_c) <= 0.5, axis=1)
+    noise = rms(meas_c[inside] - model06.forward(true_c[inside]))
+    assert 0.03 < noise < 0.04
+    e_dec = blind_lut(meas, bootstrap=0, noise_px=noise).error_against(model06)
+    assert rms(e_dec) < 0.6 * rms(e)
+    with pytest.raises(ParameterError, match="`noise_px`"):
+        blind_lut(meas, bootstrap=0, noise_px=-1.0)
 
 
 def test_blind_lut_bad_input(acq06):

@@ -123,3 +123,17 @@ def test_bad_inputs():
         ImagePSF(np.full((5, 5), np.nan), 2)
     with pytest.raises(ParameterError, match="`oversampling`"):
         ImagePSF(np.ones((5, 5)), 0)
+
+
+@pytest.mark.parametrize("args", [(0.55, 4.0, 5.0), (0.55, 1.9, 6.9)])
+def test_airy_table_matches_exact(args):
+    psf = Airy(*args)
+    tab = psf.as_image_psf()
+    k = psf.stamp_size()
+    rng = np.random.default_rng(4)
+    x0, y0 = rng.uniform(-0.5, 0.5, 20), rng.uniform(-0.5, 0.5, 20)
+    exact = psf.stamp(x0, y0, k)
+    fast = tab.stamp(x0, y0, k)
+    assert np.abs(exact - fast).max() < 3e-5
+    assert np.abs(exact.sum(axis=(1, 2)) - fast.sum(axis=(1, 2))).max() < 3e-5
+    assert tab.total == pytest.approx(psf.ensquared_energy(k + 4))

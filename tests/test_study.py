@@ -302,3 +302,18 @@ def test_cli_reproduce_quick(tmp_path, capsys):
     m = Table.from_csv(tmp_path / "table2" / "table2_minima.csv")
     sel = (m["estimator"] == "cog") & (m["roi"] == 3) & (m["n_photons"] == 1000)
     assert abs(m["sigma_n_min"][sel][0] - 0.074) < 0.006  # coarse grid (0.1 steps), 600 trials (SE ~0.002)
+
+
+def test_frame_scenario_through_pipeline():
+    # whole frames through process_frame: bright isolated stars are all found and the
+    # 3x3 errors follow Eq. 38 / Eq. 40 (tracking theory; acquisition changes little at
+    # sigma 0.6). 128 stars know the RMS to ~7% (1 SE), hence the 25% tolerance.
+    cfg = StudyConfig(scenario="frame", sigma_psf=[0.6], n_photons=[1e4], roi=[3], estimators=["cog", "cog_lut"],
+                      n_trials=128, block_size=64, seed=1, frame_stars=16, frame_shape=(96, 96))
+    t = run_study(cfg).table
+    assert np.all(t["n_failed"] == 0) and np.all(t["n_trials"] == 128)
+    for lab, corr in (("cog", "none"), ("cog_lut", "full")):
+        i = np.flatnonzero(t["estimator"] == lab)[0]
+        assert t["rms_x"][i] == pytest.approx(theory.centroid_error(1e4, 0.6, 3, 10.0, correction=corr), rel=0.25)
+    with pytest.raises(StudyError, match="`frame_shape`"):
+        StudyConfig(scenario="frame", frame_shape=(8,))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["CogLut", "CogLinear", "check_lut_invertible"]
+__all__ = ["CogLut", "CogLinear", "check_lut_invertible", "min_lut_sigma"]
+
+import logging
 
 import numpy as np
 
@@ -11,25 +13,57 @@ from ..flags import Flag
 from ._batch import EstimatorBase, as_roi_batch
 from .cog import cog_with_flags
 
+_log = logging.getLogger(__name__)
 
-def check_lut_invertible(sigma_psf: float, roi: int, *, n: int = 2001):
-    """Raise ParameterError unless delta_tot(x0) is strictly monotonic on [-1/2, 1/2].
 
-    This is the paper's criterion (Sec. 2.3 and Sec. 3.1): the total
-    systematic error of the CoG, theory.systematic_error (Eq. 24), must be
-    strictly monotonic over the central pixel for the LUT of Eq. 27 to be
-    invertible; for a Gaussian PSF that holds for sigma_psf >= about 0.425.
+_MIN_SIGMA = {}
+
+
+def min_lut_sigma() -> float:
+    """Smallest sigma_psf (px) that `cog_lut` accepts: the paper's Sec. 2.3 threshold, about 0.4233.
+
+    It is the sigma_psf below which delta_tot(x0) (Eq. 24) of the 3x3 ROI stops
+    being strictly monotonic on [-1/2, 1/2] (``theory.min_monotonic_sigma(3)``),
+    where the paper's analysis of the corrected estimator (Eq. 26) breaks down.
     """
-    from .. import theory
+    v = _MIN_SIGMA.get(3)
+    if v is None:
+        from .. import theory
 
-    x0 = np.linspace(-0.5, 0.5, int(n))
-    d = np.diff(np.asarray(theory.systematic_error(x0, sigma_psf, roi), dtype=float))
-    if not (np.all(d < 0) or np.all(d > 0)):
+        v = _MIN_SIGMA[3] = float(theory.min_monotonic_sigma(3))
+    return v
+
+
+def check_lut_invertible(sigma_psf: float, roi: int):
+    """Raise ParameterError for a sigma_psf the full correction refuses.
+
+    The criterion is the paper's (Sec. 2.3, NOTES.md): the total systematic
+    error delta_tot(x0) of the CoG (theory.systematic_error, Eq. 24) must be
+    strictly monotonic on [-1/2, 1/2], which for the paper's 3x3 ROI holds for
+    sigma_psf >= about 0.4233 (:func:`min_lut_sigma`). That threshold is
+    applied to every ROI size. For 5x5 and 7x7 ROIs delta_tot itself keeps a
+    small oscillation up to sigma_psf ~ 0.58 and ~ 0.70
+    (theory.min_monotonic_sigma), but f_lu = x0 + delta_tot stays strictly
+    increasing there (its slope exceeds 0.9), so the LUT is invertible and the
+    correction exact in the noise-free case; such settings are accepted (and
+    logged at INFO). The table's own monotonicity over [-k/2, k/2] is checked
+    when the LUT is built (CalibrationError).
+    """
+    smin = min_lut_sigma()
+    if sigma_psf < smin:
         raise ParameterError(
-            f"`sigma_psf` = {sigma_psf!r} gives a CoG systematic error that is not strictly monotonic "
-            f"on [-1/2, 1/2] for a {roi}x{roi} ROI, so the LUT of Eq. 27 cannot be inverted; "
-            "use sigma_psf >= about 0.425 px (paper Sec. 2.3) or another estimator"
+            f"`sigma_psf` = {sigma_psf!r} is below {smin:.4f} px: the CoG systematic error delta_tot is not "
+            "strictly monotonic on [-1/2, 1/2] (paper Sec. 2.3), the LUT of Eq. 27 is not usefully invertible; "
+            "use sigma_psf >= about 0.425 px or another estimator"
         )
+    if roi != 3:
+        from .. import theory
+
+        x0 = np.linspace(-0.5, 0.5, 1001)
+        d = np.diff(np.asarray(theory.systematic_error(x0, sigma_psf, roi), dtype=float))
+        if not np.all(d < 0):
+            _log.info("cog_lut: delta_tot is not strictly monotonic for sigma_psf=%g, roi=%d; f_lu is still invertible",
+                      sigma_psf, roi)
 
 
 def _batch_k(rois) -> int:
@@ -68,9 +102,10 @@ class CogLut(EstimatorBase):
     Raises
     ------
     ParameterError
-        `sigma_psf` not > 0, or one for which delta_tot is not strictly
-        monotonic on [-1/2, 1/2] (sigma_psf below about 0.425, the LUT is
-        not invertible), or neither `sigma_psf` nor `lut` given.
+        `sigma_psf` not > 0, or below the paper's invertibility threshold
+        (delta_tot not strictly monotonic on [-1/2, 1/2]: sigma_psf < about
+        0.4233, see :func:`check_lut_invertible`), or neither `sigma_psf` nor
+        `lut` given.
     CalibrationError
         A LUT made for another estimator or ROI size.
 

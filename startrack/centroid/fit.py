@@ -77,40 +77,48 @@ def _chol_solve(J, g, lam):
     return np.stack([d[i] * s[i] for i in range(m)], axis=1)
 
 
-def _design(fx, dfx, fy, dfy, ct, out_m, out_x):
-    """Fill the (n, 6, k) y-side and x-side profile stacks used by :func:`_normal_equations`.
+def _design(fx, dfx, fy, dfy, ct):
+    """Profile stacks for :func:`_normal_equations`, built in contiguous (6, n, k) blocks.
 
-    M = [fy^2, fy dfy, dfy^2, fy, dfy, 1] and X = [dfx^2, dfx fx, fx^2, dfx, fx, 1].
+    M = [fy^2, fy dfy, dfy^2, fy, dfy, 1] (y side) and X = [dfx^2, dfx fx, fx^2, dfx, fx, 1]
+    (x side). Returns ``M`` as an (n, 6, k) view and ``Xt`` as a contiguous (n, k, 6)
+    array (the layouts numpy's batched matmul is fastest with).
     """
-    np.multiply(fy, fy, out=out_m[:, 0])
-    np.multiply(fy, dfy, out=out_m[:, 1])
-    np.multiply(dfy, dfy, out=out_m[:, 2])
-    out_m[:, 3] = fy
-    out_m[:, 4] = dfy
-    out_m[:, 5] = 1.0
-    np.multiply(dfx, dfx, out=out_x[:, 0])
-    np.multiply(dfx, fx, out=out_x[:, 1])
-    np.multiply(fx, fx, out=out_x[:, 2])
-    out_x[:, 3] = dfx
-    out_x[:, 4] = fx
-    out_x[:, 5] = 1.0
+    n, k = fx.shape
+    fx, dfx, fy, dfy = (a.astype(ct, copy=False) for a in (fx, dfx, fy, dfy))
+    M = np.empty((6, n, k), dtype=ct)
+    X = np.empty((6, n, k), dtype=ct)
+    np.multiply(fy, fy, out=M[0])
+    np.multiply(fy, dfy, out=M[1])
+    np.multiply(dfy, dfy, out=M[2])
+    M[3] = fy
+    M[4] = dfy
+    M[5] = 1.0
+    np.multiply(dfx, dfx, out=X[0])
+    np.multiply(dfx, fx, out=X[1])
+    np.multiply(fx, fx, out=X[2])
+    X[3] = dfx
+    X[4] = fx
+    X[5] = 1.0
+    return M.transpose(1, 0, 2), np.ascontiguousarray(X.transpose(1, 2, 0))
 
 
-def _normal_equations(w, r, M, X, F, free_b):
+def _normal_equations(w, r, M, Xt, F, free_b):
     """Normal matrix sum_ij w_ij dmu_a dmu_b and gradient sum_ij r_ij dmu_a for (x, y, F[, b]).
 
     The model is separable, mu_ij = F fy_j fx_i + b, so dmu/dx = F fy (x) dfx,
     dmu/dy = F dfy (x) fx, dmu/dF = fy (x) fx, dmu/db = 1: every entry is a
-    y-profile times the (n, k, k) weights times an x-profile. Two batched
-    products, (M w) X^T and (M r) X^T, give them all (M, X from :func:`_design`).
-    `w` may be None (unit weights).
+    y-profile times the (n, k, k) weights times an x-profile. Batched products
+    (M w) Xt and (M r) Xt give them all (M, Xt from :func:`_design`). `w` may
+    be None (unit weights). Returns a dict of the upper triangle and the
+    gradient as a list, float64 arrays (n,).
     """
     if w is None:
         W = np.broadcast_to(M.sum(axis=2, keepdims=True), M.shape)
     else:
         W = np.matmul(M, w)
-    P = np.matmul(W, X.transpose(0, 2, 1)).astype(np.float64, copy=False)  # (n, 6, 6)
-    Q = np.matmul(np.matmul(M[:, 3:6], r), X.transpose(0, 2, 1)).astype(np.float64, copy=False)  # (n, 3, 6)
+    P = np.matmul(W, Xt).astype(np.float64, copy=False)  # (n, 6, 6)
+    Q = np.matmul(np.matmul(M[:, 3:6], r), Xt).astype(np.float64, copy=False)  # (n, 3, 6)
     F2 = F * F
     J = {
         (0, 0): F2 * P[:, 0, 0], (0, 1): F2 * P[:, 1, 1], (0, 2): F * P[:, 0, 1],
@@ -126,15 +134,14 @@ def _normal_equations(w, r, M, X, F, free_b):
     return J, g
 
 
-def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=True, max_iter=20, tol=1e-5, lam=1e-6):
+def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=True, max_iter=20, tol=1e-5, lam=1e-6,
+                  work_dtype=None):
     """Fit mu_ij = F f(x_i, x) f(y_j, y) + b to a batch by Fisher scoring / Gauss-Newton.
 
     Parameters
     ----------
     data : ndarray (n, k, k)
-        ROIs in electrons, masked pixels set to 0. float32 data are processed
-        in float32 (the (n, k, k) work arrays), float64 in float64; the 4x4
-        systems are always solved in float64.
+        ROIs in electrons, masked pixels set to 0.
     good : ndarray of bool (n, k, k) or None
         Pixels used (None: all).
     x, y, F, b : ndarray (n,)
@@ -154,6 +161,9 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
         Converged when x and y move by less than `tol` px in an iteration.
     lam : float
         Levenberg-Marquardt damping of the Jacobi-scaled normal matrix.
+    work_dtype : numpy dtype or None
+        dtype of the (n, k, k) work arrays; None: float32 for float32 data,
+        float64 otherwise. The small systems are always solved in float64.
 
     Returns
     -------
@@ -163,13 +173,15 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
     Notes
     -----
     Vectorised over the batch: rows that have converged are dropped from the
-    working set (compacted when enough rows are done), and never change
-    again. Each step is limited to 1 px in x and y and may not reduce F by
-    more than 3/4. Work arrays are allocated once and reused (no per-iteration
-    (n, k, k) temporaries beyond the two matrix products).
+    working set and never change again. Each step is limited to 1 px in x and
+    y and may not reduce F by more than 3/4. The (n, k, k) work arrays are
+    allocated once and reused; all per-profile arrays are contiguous.
     """
     n, k, _ = data.shape
-    ct = np.float32 if data.dtype == np.float32 else np.float64
+    if work_dtype is None:
+        ct = np.float32 if data.dtype == np.float32 else np.float64
+    else:
+        ct = np.dtype(work_dtype).type
     x = np.array(x, dtype=np.float64)
     y = np.array(y, dtype=np.float64)
     F = np.array(F, dtype=np.float64)
@@ -187,30 +199,25 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
     s2 = float(read_noise_e) ** 2 if mle else 0.0
     vfloor = 1e-3
     na = act.size
-    V = np.empty((na, k, k), dtype=ct)
-    R = np.empty((na, k, k), dtype=ct)
-    Mb = np.empty((na, 6, k), dtype=ct)
-    Xb = np.empty((na, 6, k), dtype=ct)
-    m = 4 if free_b else 3
+    Vbuf = np.empty((na, k, k), dtype=ct)
+    Rbuf = np.empty((na, k, k), dtype=ct)
     for it in range(max_iter):
         if na == 0:
             break
-        V, R, Mb, Xb = V[:na], R[:na], Mb[:na], Xb[:na]
-        fx, dfx = gauss_profiles(ax, k, sigma)
-        fy, dfy = gauss_profiles(ay, k, sigma)
-        _design(fx, dfx, fy, dfy, ct, Mb, Xb)
+        V, R = Vbuf[:na], Rbuf[:na]
+        f, df = gauss_profiles(np.concatenate([ax, ay]), k, sigma)  # x and y profiles in one call
+        fx, fy, dfx, dfy = f[:na], f[na:], df[:na], df[na:]
+        M, Xt = _design(fx, dfx, fy, dfy, ct)
         Fy = (aF[:, None] * fy).astype(ct)
-        fxc = fx.astype(ct, copy=False)
-        np.multiply(Fy[:, :, None], fxc[:, None, :], out=V)  # F fy_j fx_i
+        fxc = fx.astype(ct)[:, None, :]
+        np.matmul(Fy[:, :, None], fxc, out=V)  # F fy_j fx_i (batched outer product)
         if mle:
             c = (ab + s2).astype(ct)
             V += c[:, None, None]  # v = mu + s^2
-            floor = bool((c < vfloor).any() or (aF <= 0).any())
-            if floor:
+            if bool((c < vfloor).any() or (aF <= 0).any()):
                 np.maximum(V, ct(vfloor), out=V)
                 np.reciprocal(V, out=V)  # w
-                # general residual: (D - mu) w
-                np.multiply(Fy[:, :, None], fxc[:, None, :], out=R)
+                np.matmul(Fy[:, :, None], fxc, out=R)  # general residual (D - mu) w
                 R += ab.astype(ct)[:, None, None]
                 np.subtract(D, R, out=R)
                 R *= V
@@ -233,7 +240,7 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
             if G is not None:
                 R *= G
             w = G
-        J, g = _normal_equations(w, R, Mb, Xb, aF, free_b)
+        J, g = _normal_equations(w, R, M, Xt, aF, free_b)
         d = _chol_solve(J, g, lam)
         bad = ~np.isfinite(d).all(axis=1)
         d[bad] = 0.0
@@ -280,10 +287,8 @@ def fisher_matrix(x, y, F, b, k, *, sigma, read_noise_e, free_b=True, good=None)
     w = 1.0 / np.maximum(np.maximum(mu, 0.0) + float(read_noise_e) ** 2, 1e-3)
     if good is not None:
         w = w * good
-    M = np.empty((n, 6, k))
-    X = np.empty((n, 6, k))
-    _design(fx, dfx, fy, dfy, np.float64, M, X)
-    J, _ = _normal_equations(w, np.zeros_like(w), M, X, F, free_b)
+    M, Xt = _design(fx, dfx, fy, dfy, np.float64)
+    J, _ = _normal_equations(w, np.zeros_like(w), M, Xt, F, free_b)
     m = 4 if free_b else 3
     out = np.empty((n, m, m))
     for a in range(m):

@@ -36,30 +36,39 @@ class IWCog(EstimatorBase):
         Convergence tolerance on the change of x and y per iteration, in
         pixels (> 0). Default 1e-5.
     max_iter : int
-        Iteration limit (>= 1). Default 100. A row that has not converged is
-        NaN and flagged NOT_CONVERGED.
+        Limit on the number of weighted-CoG evaluations (>= 1). Default 100.
+        A row that has not converged is NaN and flagged NOT_CONVERGED.
+    accelerate : bool
+        True (default): Steffensen iteration, i.e. two plain steps followed by
+        Aitken's delta-squared extrapolation, repeated. It converges to the
+        same fixed point (within `tol`) in typically 3-5 evaluations instead
+        of 10-20. False: the plain iteration X <- G(X) of Baker & Moallem
+        (what the paper times in Table 1).
 
     Notes
     -----
-    Vectorised over the batch: every iteration updates only the rows still
-    moving (converged rows stop changing), on a shrinking copy of the batch.
+    A row has converged when one weighted-CoG evaluation moves it by less
+    than `tol` in x and y; its result is that last evaluation. Vectorised
+    over the batch: every iteration updates only the rows still moving
+    (converged rows stop changing), on a shrinking copy of the batch.
     The weight is separable, so each iteration is one contraction of the
     (n, k, k) batch with the (n, k) y-weight. For a weight equal to the PSF
     the fixed-point iteration contracts the error by about
     sigma_g^2 / (sigma_g^2 + sigma_w^2) per step (one half for sigma_w =
-    sigma_g), so ~10-15 iterations reach 1e-5 px.
+    sigma_g), so the plain iteration needs ~10-15 steps to reach 1e-5 px.
 
     Examples
     --------
     >>> from startrack.psf import PixelGaussian
     >>> est = IWCog(sigma_psf=0.8)
-    >>> est(1e4 * PixelGaussian(0.8).stamp([0.0], [0.0], 7))
-    array([[0., 0.]])
+    >>> xy = est(1e4 * PixelGaussian(0.8).stamp([0.2], [-0.1], 7))
+    >>> xy.shape, bool(abs(xy[0, 0] - 0.2) < 0.01)
+    ((1, 2), True)
     """
 
     name = "iwcog"
 
-    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-5, max_iter=100):
+    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-5, max_iter=100, accelerate=True):
         if sigma_w is None:
             if sigma_psf is None:
                 raise ParameterError("`sigma_psf` (or `sigma_w`) is required, got None")
@@ -76,13 +85,30 @@ class IWCog(EstimatorBase):
         self.weight = weight
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self._settings = {"sigma_w": self.sigma_w, "weight": weight, "tol": self.tol, "max_iter": self.max_iter}
+        if not isinstance(accelerate, (bool, np.bool_)):
+            raise ParameterError(f"`accelerate` must be True or False, got {accelerate!r}")
+        self.accelerate = bool(accelerate)
+        self._settings = {"sigma_w": self.sigma_w, "weight": weight, "tol": self.tol, "max_iter": self.max_iter,
+                          "accelerate": self.accelerate}
 
     def _weights(self, xc, k):
         if self.weight == "pixel":
             return gauss_profiles(xc, k, self.sigma_w, deriv=False)
         d = pixel_coords(k)[None, :] - xc[:, None]
         return np.exp(d * d * (-0.5 / self.sigma_w**2))
+
+    def _step(self, x, y, A, c, k):
+        """One IWCoG evaluation G(x, y) for the active rows: the weighted CoG about (x, y)."""
+        wx = self._weights(x, k)
+        wy = self._weights(y, k)
+        u = np.matmul(wy[:, None, :], A)[:, 0, :]  # (na, 2k): y-weighted column sums of [I | I y]
+        uw = u[:, :k] * wx
+        den = uw.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xn = uw @ c / den
+            yn = np.einsum("ni,ni->n", u[:, k:], wx) / den
+        bad = ~(den > 0) | ~np.isfinite(xn) | ~np.isfinite(yn)
+        return xn, yn, bad
 
     def with_flags(self, rois, mask=None):
         """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
@@ -100,25 +126,35 @@ class IWCog(EstimatorBase):
         x = xy[act, 0].copy()
         y = xy[act, 1].copy()
         failed = np.zeros(n, dtype=bool)
-        for _ in range(self.max_iter):
-            if act.size == 0:
-                break
-            wx = self._weights(x, k)
-            wy = self._weights(y, k)
-            u = np.einsum("nj,nji->ni", wy, A)  # (na, 2k)
-            uw = u[:, :k] * wx
-            den = uw.sum(axis=1)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                xn = uw @ c / den
-                yn = (u[:, k:] * wx).sum(axis=1) / den
-            bad = ~(den > 0) | ~np.isfinite(xn) | ~np.isfinite(yn)
-            step = np.maximum(np.abs(xn - x), np.abs(yn - y))
-            done = (step < self.tol) | bad
-            xy[act, 0] = xn
-            xy[act, 1] = yn
+        evals = 0
+        tol = self.tol
+
+        def settle(xn, yn, bad, ref_x, ref_y):
+            """Store finished rows (moved < tol, or failed); return the mask of rows still going."""
+            done = (np.maximum(np.abs(xn - ref_x), np.abs(yn - ref_y)) < tol) | bad
+            xy[act[done], 0] = xn[done]
+            xy[act[done], 1] = yn[done]
             failed[act[bad]] = True
-            keep = ~done
-            act, x, y, A = act[keep], xn[keep], yn[keep], A[keep]
+            return ~done
+
+        while act.size and evals < self.max_iter:
+            # plain fixed-point step X <- G(X)  (Baker & Moallem)
+            x1, y1, bad = self._step(x, y, A, c, k)
+            evals += 1
+            keep = settle(x1, y1, bad, x, y)
+            act, x, y, x1, y1, A = act[keep], x[keep], y[keep], x1[keep], y1[keep], A[keep]
+            if not self.accelerate:
+                x, y = x1, y1
+                continue
+            if not act.size or evals >= self.max_iter:
+                x, y = x1, y1
+                break
+            x2, y2, bad = self._step(x1, y1, A, c, k)
+            evals += 1
+            keep = settle(x2, y2, bad, x1, y1)
+            act, x, y, x1, y1, x2, y2, A = act[keep], x[keep], y[keep], x1[keep], y1[keep], x2[keep], y2[keep], A[keep]
+            # Aitken's delta-squared extrapolation (Steffensen): same fixed point, far fewer steps
+            x, y = _aitken(x, x1, x2), _aitken(y, y1, y2)
         flags[failed] |= int(Flag.FIT_FAILED)
         flags[act] |= int(Flag.NOT_CONVERGED)
         with np.errstate(invalid="ignore"):
@@ -127,3 +163,13 @@ class IWCog(EstimatorBase):
         xy[failed | left] = np.nan
         xy[act] = np.nan
         return xy.astype(dtype, copy=False), flags
+
+
+def _aitken(x0, x1, x2):
+    """Aitken extrapolation x2 - (x2 - x1)^2 / (x2 - 2 x1 + x0), falling back to x2 when ill-posed."""
+    d1 = x2 - x1
+    den = d1 - (x1 - x0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = x2 - d1 * d1 / den
+    ok = np.isfinite(out) & (np.abs(den) > 1e-12) & (np.abs(out - x2) < 1.0)
+    return np.where(ok, out, x2)

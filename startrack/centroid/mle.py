@@ -64,10 +64,13 @@ class Mle(EstimatorBase):
         level) is fitted with the other three parameters; a number: b is
         fixed to it (e.g. 0.0 for well background-subtracted ROIs).
     tol : float
-        Convergence tolerance on the change of x and y per iteration, px (default
-        1e-4). Near the solution the scoring step shrinks at least ~10x per
-        iteration, so the error left after a step below `tol` is far below
-        it (noise-free spots are recovered to better than 1e-6 px).
+        Convergence tolerance on the change of x and y per iteration, px
+        (default 5e-4). Fisher scoring converges linearly with a rate of
+        about 0.1 at these signal levels (and quadratically on noise-free
+        spots), so the error left after the last step is ~5e-5 px or less:
+        under 1% of the CRLB (0.0076 px at Np = 1e4, sigma 0.6), which
+        changes the RMS error by under 0.01%. Noise-free spots are
+        recovered to better than 1e-6 px.
     max_iter : int
         Iteration limit (default 30).
 
@@ -95,7 +98,7 @@ class Mle(EstimatorBase):
 
     name = "mle"
 
-    def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=1e-4, max_iter=30):
+    def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30):
         check_positive("sigma_psf", sigma_psf)
         check_nonnegative("read_noise_e", read_noise_e)
         check_positive("tol", tol)

@@ -6,7 +6,7 @@ __all__ = ["GaussRegression"]
 
 import numpy as np
 
-from ..errors import check_nonnegative
+from ..errors import check_choice, check_nonnegative
 from ..flags import Flag
 from ._batch import EstimatorBase, prepare
 
@@ -15,24 +15,30 @@ from ._batch import EstimatorBase, prepare
 _U, _V = np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])  # rows: v (y), columns: u (x)
 _U, _V = _U.ravel(), _V.ravel()
 _DESIGN = np.stack([np.ones(9), _U, _V, _U * _U, _U * _V, _V * _V], axis=1)
-_PINV = np.linalg.pinv(_DESIGN)  # (6, 9)
+_PINV = np.round(np.linalg.pinv(_DESIGN) * 36.0) / 36.0  # (6, 9), exact multiples of 1/36
 _OFF_R = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1])
 _OFF_C = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1])
+BORDERS = ("zero", "reflect", "normalized")
 
 
 class GaussRegression(EstimatorBase):
     """2-D Gaussian regression: Gaussian pre-filter, then a log-quadratic fit around the maximum.
 
-    1. Pre-filter: the ROI is smoothed with a Gaussian of standard deviation
-       `filter_sigma` px by *normalised convolution* inside the ROI,
-       (K * (I m)) / (K * m) with m the mask of kept pixels, applied separably
-       along rows and columns. Pixels outside the ROI are never used: at the
-       ROI border the kernel is renormalised over the pixels that exist (this
-       also fills masked pixels). The paper filtered the whole image with an
-       11x11 kernel before cutting the ROI; on a stand-alone ROI there is no
-       image beyond its border, and the normalised convolution is the
-       symmetric (mirror-preserving) choice. The kernel is cut at
-       `filter_radius` px (default 5, i.e. 11x11 as in the paper).
+    1. Pre-filter: the ROI is smoothed with a normalised Gaussian kernel of
+       standard deviation `filter_sigma` px, cut at `filter_radius` px
+       (default 5: an 11x11 kernel, the paper's size), applied separably as
+       two products with a (k, k) kernel matrix. The paper filtered the
+       whole image before cutting the ROI; a stand-alone ROI has no pixels
+       beyond its border, so `border` says what they are:
+       "zero" (default): zero (the ROIs are background-subtracted, so this is
+       the expected value far from the star; masked pixels count as 0 too);
+       "reflect": mirrored (cv2.BORDER_REFLECT, ``fedcba|abcdef|fedcba``);
+       "normalized": left out, the kernel renormalised over the pixels that
+       exist and are not masked (normalised convolution). All three keep
+       mirror symmetry. On noise-free 7x7 ROIs they agree; on 3x3 ROIs
+       "reflect" and "normalized" flatten the spot (errors up to 0.3-0.9 px
+       at filter_sigma 0.7-1), "zero" less so, and no filter
+       (``filter_sigma=0``) is best: use a larger ROI to profit from the filter.
     2. The maximum pixel of the filtered ROI is found; its 3x3 neighbourhood
        (moved inwards to stay inside the ROI when the maximum is on the border)
        gives nine values whose logarithms are fitted, by linear least squares,
@@ -48,6 +54,8 @@ class GaussRegression(EstimatorBase):
         Pre-filter width in pixels (>= 0; 0 disables the filter). Default 1.0.
     filter_radius : int
         Kernel half-size in pixels (default 5: an 11x11 kernel).
+    border : {"zero", "reflect", "normalized"}
+        Pixels beyond the ROI border (and masked ones) for the filter; see above.
 
     Notes
     -----
@@ -65,29 +73,44 @@ class GaussRegression(EstimatorBase):
     --------
     >>> from startrack.psf import PixelGaussian
     >>> est = GaussRegression()
-    >>> est(1e4 * PixelGaussian(0.8).stamp([0.0], [0.0], 5))
-    array([[0., 0.]])
+    >>> est(1e4 * PixelGaussian(0.8).stamp([0.3], [0.0], 7)).round(2)
+    array([[0.3, 0. ]])
     """
 
     name = "gauss_regression"
 
-    def __init__(self, *, filter_sigma=1.0, filter_radius=5):
+    def __init__(self, *, filter_sigma=1.0, filter_radius=5, border="zero"):
         check_nonnegative("filter_sigma", filter_sigma)
         check_nonnegative("filter_radius", filter_radius)
+        check_choice("border", border, BORDERS)
         self.filter_sigma = float(filter_sigma)
         self.filter_radius = int(filter_radius)
-        self._settings = {"filter_sigma": self.filter_sigma, "filter_radius": self.filter_radius}
+        self.border = border
+        self._settings = {"filter_sigma": self.filter_sigma, "filter_radius": self.filter_radius, "border": border}
         self._kernels = {}
 
     def _kernel(self, k):
+        """(k, k) matrix of the 1-D filter inside the ROI for the chosen border rule."""
         K = self._kernels.get(k)
         if K is None:
-            d = np.arange(k)[:, None] - np.arange(k)[None, :]
+            r = self.filter_radius
             if self.filter_sigma > 0:
-                K = np.exp(-0.5 * (d / self.filter_sigma) ** 2)
-                K[np.abs(d) > self.filter_radius] = 0.0
+                t = np.arange(-r, r + 1)
+                g = np.exp(-0.5 * (t / self.filter_sigma) ** 2)
+                g /= g.sum()
             else:
-                K = np.eye(k)
+                t, g = np.array([0]), np.array([1.0])
+            K = np.zeros((k, k))
+            for a in range(k):  # tiny (k, k) table built once per ROI size
+                for tt, gg in zip(t, g):
+                    p = a + tt
+                    if self.border == "reflect":  # cv2.BORDER_REFLECT: fedcba|abcdef|fedcba
+                        period = 2 * k
+                        p = p % period
+                        p = p if p < k else period - 1 - p
+                    elif not 0 <= p < k:
+                        continue
+                    K[a, p] += gg
             self._kernels[k] = K
         return K
 
@@ -102,12 +125,12 @@ class GaussRegression(EstimatorBase):
         D = data.astype(np.float64, copy=False)
         # separable filter: rows (along x) then columns (along y)
         filt = np.matmul(np.matmul(K, D), K.T)
-        if not good.all():
+        if self.border == "normalized" and not good.all():
             G = good.astype(np.float64)
             norm = np.matmul(np.matmul(K, G), K.T)
             with np.errstate(invalid="ignore", divide="ignore"):
                 filt = filt / norm
-        else:
+        elif self.border == "normalized":
             s = K.sum(axis=1)
             filt = filt / (s[:, None] * s[None, :])
         flat = filt.reshape(n, k * k)

@@ -86,7 +86,10 @@ def register(subparsers) -> None:
     b.add_argument("--asymmetric", action="store_true", help="do not assume a PSF symmetric in x -> -x")
     b.add_argument("--min-snr", type=float, default=None, help="use only stars with SNR (Eq. 29) >= this")
     b.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    b.add_argument("--noise-px", type=float, default=None,
+                   help="per-axis RMS noise of the raw estimator (px): partly undo the noise broadening")
     b.add_argument("--histogram", default=None, metavar="PNG", help="write phase histograms before/after")
+    b.add_argument("--title", default=None, help="title of the histogram figure (e.g. the frames' credit)")
     _add_out(b)
     b.set_defaults(func=_cmd_blind)
 
@@ -207,6 +210,7 @@ def _cmd_blind(args) -> int:
         n_nodes=args.nodes,
         symmetric=not args.asymmetric,
         rng=args.seed,
+        noise_px=args.noise_px,
     )
     paths = lut.save(args.out)
     d = _summary(lut, paths)
@@ -220,7 +224,7 @@ def _cmd_blind(args) -> int:
         if "held_out_offsets" in rep:
             panels["blind LUT, held-out frame"] = np.concatenate(rep["held_out_offsets"])
         panels["blind LUT, in-sample"] = lut.apply(np.concatenate(rep["offsets"]))
-        d["histogram"] = str(save_phase_histograms(args.histogram, panels, title=f"{rep['n_stars']} stars"))
+        d["histogram"] = str(save_phase_histograms(args.histogram, panels, title=f"{args.title + ': ' if args.title else ''}{rep['n_stars']} stars"))
     _print(d, args.json)
     return 0
 

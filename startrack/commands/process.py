@@ -30,8 +30,9 @@ def register(subparsers) -> None:
     p.add_argument("--estimator", default="cog_lut", help="centroid estimator (default cog_lut; see --list-estimators)")
     p.add_argument("--list-estimators", action="store_true", help="print the registered estimators and exit")
     p.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size, odd (default 3)")
-    p.add_argument("--sigma-psf", default=None, metavar="S|auto",
-                   help="PSF radius in px, or 'auto' to fit it on the frame (needed by cog_lut, mle, ...)")
+    p.add_argument("--sigma-psf", default="auto", metavar="S|auto",
+                   help="PSF radius in px (used by cog_lut, mle, ... and the flux estimate), or 'auto' (default) "
+                   "to fit it on the frame's bright isolated stars")
     p.add_argument("--read-noise", type=float, default=None, metavar="E",
                    help="pixel noise in e- for estimators that model it (default: measured background noise)")
     p.add_argument("--gain", type=float, default=1.0, metavar="G", help="electrons per ADU (default 1)")
@@ -80,6 +81,8 @@ def _sigma(value):
 
     if value is None or value == "auto":
         return value
+    if value == "none":
+        return None
     try:
         return float(value)
     except ValueError:

@@ -1,0 +1,130 @@
+"""``startrack render``: write a synthetic frame with its truth table and JSON sidecar.
+
+Random field::
+
+    startrack render --shape 512 512 --stars 50 --sigma-psf 0.7 --read-noise 10 --seed 1 --out field.png
+
+Catalogue (Yale BSC) field seen by a pinhole camera, attitude in the tetra3
+convention (roll = angle of north from image up, counter-clockwise)::
+
+    startrack render --catalog bsc5 --ra-deg 172.369 --dec-deg 57.649 --roll-deg 303.422 \\
+        --fov-deg 11.425 --shape 768 1024 --aperture-mm 18.4 --exposure-s 0.2 --out sky.png
+
+Beside ``field.png`` it writes ``field.truth.csv`` and ``field.json`` (every
+setting and the seed; :func:`startrack.render.rerender` repeats the frame).
+No science here: everything comes from :mod:`startrack.render`.
+"""
+
+from __future__ import annotations
+
+import json
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    """Add the ``render`` command to `subparsers`."""
+    p = subparsers.add_parser(
+        "render",
+        help="render a synthetic frame (random or catalogue field) with truth table and sidecar",
+        description="Render a synthetic star-tracker frame with exact truth. Units: electrons (e-), pixels, "
+        "degrees where the option says deg. Writes FRAME, FRAME-stem.truth.csv and FRAME-stem.json.",
+    )
+    p.add_argument("--out", required=True, metavar="FRAME", help="output frame (.png, .tif/.tiff, .fits)")
+    p.add_argument("--shape", type=int, nargs=2, default=[1024, 1024], metavar=("H", "W"),
+                   help="frame rows and columns (default 1024 1024)")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
+    g = p.add_argument_group("random field")
+    g.add_argument("--stars", type=int, default=100, metavar="N", help="number of random stars (default 100)")
+    g.add_argument("--flux-range", type=float, nargs=2, default=[1e3, 1e5], metavar=("LO", "HI"),
+                   help="log-uniform star flux range in e- (default 1e3 1e5)")
+    g.add_argument("--margin", type=float, default=5.0, help="min distance of stars from the edge, px (default 5)")
+    g.add_argument("--min-separation", type=float, default=0.0, help="min distance between stars, px (default 0)")
+    s = p.add_argument_group("catalogue field")
+    s.add_argument("--catalog", metavar="bsc5|PATH", help="render a catalogue field: 'bsc5' (packaged) or a BSC5 file")
+    s.add_argument("--ra-deg", type=float, help="boresight right ascension, deg (J2000)")
+    s.add_argument("--dec-deg", type=float, help="boresight declination, deg (J2000)")
+    s.add_argument("--roll-deg", type=float, default=0.0, help="roll, deg (tetra3 convention, default 0)")
+    s.add_argument("--fov-deg", type=float, help="horizontal field of view, deg (pinhole, boresight at centre)")
+    s.add_argument("--focal-length-mm", type=float, help="focal length, mm (with --pixel-pitch-um, instead of FOV)")
+    s.add_argument("--aperture-mm", type=float, default=20.0, help="entrance pupil diameter, mm (default 20)")
+    s.add_argument("--mag-limit", type=float, default=None, help="faintest V magnitude rendered (default all)")
+    s.add_argument("--epoch", type=float, default=None, help="apply proper motion to this epoch, years")
+    s.add_argument("--throughput", type=float, default=1.0, help="optics transmission (default 1)")
+    q = p.add_argument_group("PSF")
+    q.add_argument("--psf", choices=["gauss", "airy"], default="gauss", help="PSF model (default gauss)")
+    q.add_argument("--sigma-psf", type=float, default=0.6, metavar="S", help="Gaussian PSF radius, px (default 0.6)")
+    q.add_argument("--wavelength-um", type=float, default=0.55, help="Airy: wavelength, um (default 0.55)")
+    q.add_argument("--f-number", type=float, default=4.0, help="Airy: f-number (default 4)")
+    q.add_argument("--pixel-pitch-um", type=float, default=None, help="pixel pitch, um (Airy default 5)")
+    q.add_argument("--stamp-size", type=int, default=None, help="odd stamp size, px (default: the PSF's)")
+    d = p.add_argument_group("detector")
+    d.add_argument("--read-noise", type=float, default=10.0, metavar="R", help="read noise, e- RMS (default 10)")
+    d.add_argument("--background", type=float, default=0.0, help="background, e-/pixel (default 0)")
+    d.add_argument("--dark-current", type=float, default=0.0, help="dark current, e-/s/pixel (default 0)")
+    d.add_argument("--exposure-s", type=float, default=1.0, help="exposure, s (default 1)")
+    d.add_argument("--gain", type=float, default=1.0, help="gain, e-/ADU (default 1)")
+    d.add_argument("--offset", type=float, default=0.0, help="bias offset, ADU (default 0)")
+    d.add_argument("--bit-depth", type=int, default=16, help="ADC bits (default 16)")
+    d.add_argument("--full-well", type=float, default=float("inf"), help="full well, e- (default inf)")
+    d.add_argument("--qe", type=float, default=1.0, help="quantum efficiency (sky fields; default 1)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
+    p.set_defaults(func=_cmd_render)
+
+
+def _cmd_render(args) -> int:
+    from ..camera import Camera
+    from ..detector import Detector
+    from ..errors import ParameterError
+    from ..flags import Flag
+    from ..psf import Airy, PixelGaussian
+    from ..render import render_field, render_sky_field, save_render
+
+    shape = tuple(args.shape)
+    det = Detector(shape, read_noise_e=args.read_noise, dark_current_e_s=args.dark_current, exposure_s=args.exposure_s,
+                   background_e=args.background, gain_e_per_adu=args.gain, offset_adu=args.offset,
+                   bit_depth=args.bit_depth, full_well_e=args.full_well, qe=args.qe)
+    if args.psf == "airy":
+        psf = Airy(args.wavelength_um, args.f_number, args.pixel_pitch_um or 5.0)
+    else:
+        psf = PixelGaussian(args.sigma_psf)
+    if args.catalog:
+        if args.ra_deg is None or args.dec_deg is None:
+            raise ParameterError("`--ra-deg` and `--dec-deg` are required with --catalog")
+        if args.fov_deg is not None:
+            cam = Camera.from_fov(args.fov_deg, shape, pixel_pitch_um=args.pixel_pitch_um)
+        elif args.focal_length_mm is not None and args.pixel_pitch_um is not None:
+            cam = Camera(focal_length_mm=args.focal_length_mm, pixel_pitch_um=args.pixel_pitch_um, shape=shape)
+        else:
+            raise ParameterError("give `--fov-deg`, or `--focal-length-mm` with `--pixel-pitch-um`, for --catalog")
+        frame, truth, settings = render_sky_field(
+            cam, (args.ra_deg, args.dec_deg, args.roll_deg), psf, det, args.seed, aperture_mm=args.aperture_mm,
+            catalog=args.catalog, mag_limit=args.mag_limit, epoch=args.epoch, throughput=args.throughput,
+            stamp_size=args.stamp_size,
+        )
+    else:
+        frame, truth, settings = render_field(
+            shape, args.stars, psf, det, args.seed, flux_range_e=tuple(args.flux_range), margin=args.margin,
+            min_separation=args.min_separation, stamp_size=args.stamp_size,
+        )
+    paths = save_render(args.out, frame, truth, settings)
+    flags = truth["flags"] if len(truth) else []
+    summary = {
+        "frame": str(paths[0]),
+        "truth": str(paths[1]),
+        "sidecar": str(paths[2]),
+        "shape": list(shape),
+        "dtype": str(frame.dtype),
+        "stars": int(len(truth)),
+        "outside_frame": int(sum(1 for f in flags if f & Flag.OUTSIDE_FRAME)),
+        "partly_outside": int(sum(1 for f in flags if f & Flag.PARTLY_OUTSIDE)),
+        "saturated_pixels": int((frame >= det.saturation_adu).sum()),
+        "seed": int(args.seed),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"wrote {summary['frame']} ({shape[0]}x{shape[1]} {summary['dtype']}), {summary['stars']} stars "
+              f"({summary['partly_outside']} partly outside, {summary['outside_frame']} outside)")
+        print(f"truth {summary['truth']}, sidecar {summary['sidecar']}")
+    return 0

@@ -1,0 +1,151 @@
+"""``startrack solve FRAME --fov-deg D``: lost-in-space attitude of a real or rendered frame.
+
+Examples::
+
+    startrack solve frame.tiff --fov-deg 11.4
+    startrack solve frame.tiff --fov-deg 11.4 --estimator cog_lut --roi 3 --sigma-psf auto --json -
+    startrack solve frame.tiff --fov-deg 11.4 --overlay solved.png
+
+Exit code 0 when solved, 1 when the frame could not be solved (the reason is
+printed), 2 on bad input. No science here: :func:`startrack.realframe.read_real_frame`,
+:func:`startrack.attitude.solve_frame` do the work.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    """Add the ``solve`` command to `subparsers`."""
+    p = subparsers.add_parser(
+        "solve",
+        help="lost-in-space star identification and attitude (RA, Dec, roll) of a frame",
+        description="Detect and centroid the stars of FRAME, identify them against the Yale Bright Star "
+        "Catalogue from the nominal field of view alone, and fit attitude, focal length and one radial "
+        "distortion term. Prints RA, Dec, roll (tetra3 convention: roll is the angle of celestial north from "
+        "image up, counter-clockwise), the field of view, RMS residuals and per-star residuals.",
+    )
+    p.add_argument("frame", metavar="FRAME", help="frame file (PNG, TIFF, FITS; 8/16-bit, 12-bit shifted, RGB(A))")
+    p.add_argument("--fov-deg", type=float, required=True, metavar="D",
+                   help="nominal horizontal field of view, degrees (outer pixel edges)")
+    p.add_argument("--fov-tolerance", type=float, default=0.01, metavar="F",
+                   help="relative error of --fov-deg tolerated (default 0.01 = 1%%)")
+    p.add_argument("--estimator", default="cog", help="centroid estimator (default cog)")
+    p.add_argument("--roi", type=int, default=5, metavar="K", help="ROI size, odd (default 5)")
+    p.add_argument("--sigma-psf", default=None, metavar="S|auto",
+                   help="PSF radius in px, or 'auto' to fit it on the frame (needed by cog_lut, mle, ...)")
+    p.add_argument("--background", choices=("global", "local"), default="local",
+                   help="background estimate (default local)")
+    p.add_argument("--threshold", type=float, default=5.0, metavar="T",
+                   help="detection threshold in units of the background noise (default 5)")
+    p.add_argument("--saturation", type=float, default=None, metavar="ADU",
+                   help="saturation level (default: from the data's bit depth, e.g. 65520 for 12-bit << 4)")
+    p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
+                   help="observation epoch for proper motion (default: a date in the file name, else J2000)")
+    p.add_argument("--mag-limit", type=float, default=6.5, metavar="V", help="faintest catalogue star (default 6.5)")
+    p.add_argument("--min-matches", type=int, default=6, metavar="N", help="fewest matched stars (default 6)")
+    p.add_argument("--false-alarm", type=float, default=1e-6, metavar="P",
+                   help="largest accepted false-match probability (default 1e-6)")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the result as JSON ('-' = stdout)")
+    p.add_argument("--overlay", default=None, metavar="PNG",
+                   help="write a picture of the frame with detections and matched catalogue stars")
+    p.add_argument("--max-rows", type=int, default=40, metavar="N", help="per-star rows printed (default 40)")
+    p.set_defaults(func=_cmd_solve)
+
+
+def _sigma(value):
+    from ..errors import ParameterError
+
+    if value is None or value == "auto":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise ParameterError(f"`--sigma-psf` must be a number of pixels or 'auto', got {value!r}") from None
+
+
+def _cmd_solve(args) -> int:
+    from ..attitude import solve_frame
+    from ..realframe import read_real_frame
+    from ..table import atomic_write_text
+
+    rf = read_real_frame(args.frame, saturation=args.saturation)
+    epoch = args.epoch if args.epoch is not None else rf.epoch
+    res, stars = solve_frame(
+        rf.data,
+        args.fov_deg,
+        estimator=args.estimator,
+        roi=args.roi,
+        sigma_psf=_sigma(args.sigma_psf),
+        threshold=args.threshold,
+        background=args.background,
+        epoch=epoch,
+        saturation=rf.saturation,
+        fov_tolerance=args.fov_tolerance,
+        mag_limit=args.mag_limit,
+        min_matches=args.min_matches,
+        false_alarm=args.false_alarm,
+    )
+    out = res.to_dict()
+    out["frame"] = rf.describe()
+    out["settings"] = {"estimator": args.estimator, "roi": args.roi, "sigma_psf": stars.meta.get("sigma_psf"),
+                       "background": args.background, "threshold": args.threshold, "fov_deg_nominal": args.fov_deg,
+                       "mag_limit": args.mag_limit}
+    if args.overlay:
+        _overlay(rf.data, stars, res, args)
+    if args.json:
+        text = json.dumps(out, indent=1)
+        if args.json == "-":
+            sys.stdout.write(text + "\n")
+        else:
+            atomic_write_text(args.json, text + "\n")
+    if args.json != "-":
+        _print(res, rf, stars, args)
+    return 0 if res.solved else 1
+
+
+def _overlay(frame, stars, res, args):
+    from ..attitude import predict_catalogue
+    from ..plots import overlay, save_figure
+
+    pred = predict_catalogue(res, mag_limit=args.mag_limit)
+    title = (f"{args.frame}: " + (f"RA {res.ra_deg:.4f} Dec {res.dec_deg:.4f} roll {res.roll_deg:.3f} deg, "
+                                  f"{res.n_matches} matches" if res.solved else "not solved"))
+    fig = overlay(frame, stars, truth=pred if len(pred) else None, title=title)
+    ax = fig.axes[0]
+    for line in ax.get_lines():
+        if line.get_label() == "truth":
+            line.set_label(f"catalogue V <= {args.mag_limit:g} (predicted)")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
+    m = res.matches
+    for i in range(len(m)):
+        ax.annotate(f"HR {int(m['cat_id'][i])}", (m["x"][i], m["y"][i]), color="cyan", fontsize=6,
+                    xytext=(4, -8), textcoords="offset points")
+    save_figure(fig, args.overlay)
+
+
+def _print(res, rf, stars, args):
+    print(f"frame     {args.frame}  {rf.data.shape[1]}x{rf.data.shape[0]}, {rf.bit_depth}-bit"
+          f"{f' (shifted by {rf.shift})' if rf.shift else ''}, {len(stars)} detections, "
+          f"epoch {res.epoch:.2f}")
+    if not res.solved:
+        print(f"NOT SOLVED: {res.reason}")
+        return
+    print(f"RA        {res.ra_deg:.6f} deg")
+    print(f"Dec       {res.dec_deg:.6f} deg")
+    print(f"roll      {res.roll_deg:.6f} deg (north from image up, counter-clockwise)")
+    print(f"FOV       {res.fov_deg:.6f} deg (horizontal), focal length {res.focal_length_px:.2f} px, "
+          f"k1 {res.k1:.5f}")
+    print(f"residual  {res.rms_arcsec:.2f} arcsec RMS; per axis x {res.rms_px[0]:.4f} px, y {res.rms_px[1]:.4f} px")
+    print(f"matches   {res.n_matches} of {res.n_predicted} catalogue stars on the frame ({res.n_fit} in the fit), "
+          f"false-match probability {res.p_false:.2g}, {res.time_s * 1e3:.0f} ms")
+    m = res.matches
+    print(f"{'det':>4} {'HR':>6} {'V':>5} {'x':>9} {'y':>9} {'dx px':>7} {'dy px':>7} {'arcsec':>7}  fit")
+    for i in range(min(len(m), args.max_rows)):
+        print(f"{int(m['det_index'][i]):4d} {int(m['cat_id'][i]):6d} {m['mag'][i]:5.2f} {m['x'][i]:9.3f} "
+              f"{m['y'][i]:9.3f} {m['dx_px'][i]:7.3f} {m['dy_px'][i]:7.3f} {m['residual_arcsec'][i]:7.2f}  "
+              f"{'yes' if m['inlier'][i] else 'no'}")

@@ -1,0 +1,197 @@
+"""Real frames to attitude: the tetra3 frames (published solutions) and the OpenStarTracker frame.
+
+Frames: ../shared/data/real (SOURCES.md there). tetra3 frames "ESA/Gustav
+Pettersson CC BY-SA 3.0 IGO"; OpenStarTracker frame MIT, UB Nanosatellite
+Laboratory. Skipped with a reason when the folder is absent.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from startrack import attitude as A
+from startrack.camera import attitude_matrix
+from startrack.errors import FrameError
+from startrack.realframe import check_real_frame, epoch_from_name, inspect_bits, read_real_frame
+
+pytestmark = pytest.mark.realdata
+
+TETRA3 = {
+    "Alt40_Azi-45": "tetra3_2019-07-29T204726_Alt40_Azi-45_Try1.tiff",
+    "Alt60_Azi-45": "tetra3_2019-07-29T204726_Alt60_Azi-45_Try1.tiff",
+    "Alt60_Azi45": "tetra3_2019-07-29T204726_Alt60_Azi45_Try1.tiff",
+    "Alt60_Azi135": "tetra3_2019-07-29T204726_Alt60_Azi135_Try1.tiff",
+}
+#: SOURCES.md: RA, Dec, roll, horizontal FOV (deg), J2000, tetra3 with distortion fitting
+PUBLISHED = {
+    "Alt40_Azi-45": (172.3689268775693, 57.64932646183326, 303.4219960334409, 11.425367052646354),
+    "Alt60_Azi-45": (212.21234844889986, 64.20018146830857, 268.3268479637901, 11.421358648559654),
+}
+SATURATED = {"Alt40_Azi-45": 9, "Alt60_Azi-45": 0, "Alt60_Azi45": 3, "Alt60_Azi135": 3}
+OST = "openstartracker_science_cam_may8_img0.png"
+
+
+@pytest.fixture(scope="module")
+def frames(real_dir):
+    return {k: read_real_frame(real_dir / v) for k, v in TETRA3.items()}
+
+
+@pytest.fixture(scope="module")
+def solutions(frames):
+    """Lost in space from the nominal 11.4 deg alone (CoG 5x5, local background)."""
+    return {k: A.solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation) for k, f in frames.items()}
+
+
+def test_reading_tetra3_frames(frames):
+    for k, f in frames.items():
+        assert f.data.dtype == np.uint16 and f.data.shape == (768, 1024)
+        assert (f.bit_depth, f.shift, f.saturation) == (12, 4, 65520.0)
+        assert f.n_saturated == SATURATED[k]  # SOURCES.md: 9, 0, 3, 3 pixels at 65535
+        assert f.channels == 1
+        assert f.epoch == pytest.approx(2019.574, abs=1e-3)
+
+
+def test_reading_openstartracker_frame(real_dir):
+    f = read_real_frame(real_dir / OST)
+    assert f.channels == 4 and f.bit_depth == 8 and f.shift == 0 and f.saturation == 255.0
+    assert f.data.shape == (1040, 1392) and f.data.ndim == 2
+    assert f.epoch is None
+
+
+def test_published_solutions(solutions):
+    for k, (ra, dec, roll, fov) in PUBLISHED.items():
+        res, _ = solutions[k]
+        assert res.solved, res.reason
+        boresight = A._starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+        assert boresight < 20.0, (k, boresight)
+        assert abs((res.roll_deg - roll + 180) % 360 - 180) < 0.05
+        assert res.fov_deg == pytest.approx(fov, rel=5e-4)
+
+
+def test_all_four_solve_lost_in_space(solutions):
+    for k, (res, stars) in solutions.items():
+        assert res.solved, (k, res.reason)
+        assert res.n_matches >= 12 and res.p_false < 1e-20
+        assert res.rms_arcsec < 10.0
+        assert max(res.rms_px) < 0.15
+        # matched ids are unique, and every matched detection is a real row of the star table
+        assert len(set(res.matches["cat_id"].tolist())) == res.n_matches
+        assert np.all(res.matches["det_index"] < len(stars))
+        assert res.time_s < 5.0
+
+
+def test_blind_frames_agree_with_the_nominal_pointings(solutions):
+    # the frames were taken in one session at nominal (altitude, azimuth) pointings (file names): the
+    # separation of two boresights on the sky follows from the spherical law of cosines. The mount's
+    # pointing and the minutes between frames allow a few degrees; a wrong identification would be far off.
+    import itertools
+
+    altaz = {"Alt40_Azi-45": (40, -45), "Alt60_Azi-45": (60, -45), "Alt60_Azi45": (60, 45), "Alt60_Azi135": (60, 135)}
+    for a, b in itertools.combinations(altaz, 2):
+        (h1, z1), (h2, z2) = np.radians(altaz[a]), np.radians(altaz[b])
+        nominal = np.degrees(np.arccos(np.sin(h1) * np.sin(h2) + np.cos(h1) * np.cos(h2) * np.cos(z1 - z2)))
+        sep = np.degrees(A._starid.separation(solutions[a][0].rotation[2], solutions[b][0].rotation[2]))
+        assert sep == pytest.approx(nominal, abs=3.0), (a, b)
+    # same azimuth, 20 deg apart in altitude: insensitive to the azimuth error of the mount
+    sep = np.degrees(A._starid.separation(solutions["Alt40_Azi-45"][0].rotation[2],
+                                          solutions["Alt60_Azi-45"][0].rotation[2]))
+    assert sep == pytest.approx(20.0, abs=0.3)
+
+
+def test_wrong_fov_gives_no_false_solution(frames):
+    f = frames["Alt60_Azi-45"]
+    for fov in (10.0, 13.0):
+        res, _ = A.solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation)
+        assert not res.solved
+        assert "field of view" in res.reason
+
+
+def test_openstartracker_frame_cannot_be_solved(real_dir):
+    f = read_real_frame(real_dir / OST)
+    res, stars = A.solve_frame(f.data, 6.10, saturation=f.saturation)
+    assert len(stars) > 10
+    assert not res.solved
+    assert "Too few catalogue stars" in res.reason
+    assert np.isnan(res.ra_deg)
+
+
+def test_frames_without_enough_stars():
+    rng = np.random.default_rng(0)
+    flat = rng.normal(2000, 20, (300, 400)).round().astype(np.uint16)
+    res, stars = A.solve_frame(flat, 11.4)
+    assert not res.solved and "stars detected" in res.reason
+    few = flat.copy()
+    for x, y in ((50, 60), (200, 100), (300, 250)):
+        few[y - 1: y + 2, x - 1: x + 2] += 3000
+    res, stars = A.solve_frame(few, 11.4)
+    assert len(stars) == 3
+    assert not res.solved and "only 3 stars detected" in res.reason
+
+
+def test_unexpected_bit_depth_or_channels(tmp_path):
+    import cv2
+
+    with pytest.raises(FrameError, match="sample type int32"):
+        check_real_frame(np.zeros((10, 10), np.int32))
+    with pytest.raises(FrameError, match="2 channels"):
+        check_real_frame(np.zeros((10, 10, 2), np.uint8))
+    with pytest.raises(FrameError, match="5 channels"):
+        check_real_frame(np.zeros((10, 10, 5), np.uint16))
+    alpha = np.zeros((10, 10, 4), np.uint8)
+    alpha[0, 0, 3] = 255
+    with pytest.raises(FrameError, match="alpha"):
+        check_real_frame(alpha)
+    # a 32-bit integer TIFF file
+    p = tmp_path / "int32.tiff"
+    assert cv2.imwrite(str(p), np.zeros((8, 8), np.int32))
+    with pytest.raises(FrameError, match="int32"):
+        read_real_frame(p)
+    with pytest.raises(FrameError, match="no such file"):
+        read_real_frame(tmp_path / "missing.tiff")
+
+
+def test_inspect_bits_and_epoch():
+    a = (np.arange(4096, dtype=np.uint16) << 4).reshape(64, 64)
+    assert inspect_bits(a) == (12, 4, 65520.0)
+    assert inspect_bits(np.array([[3, 1000, 4095]], np.uint16)) == (12, 0, 4095.0)
+    assert inspect_bits(np.array([[3, 200]], np.uint8)) == (8, 0, 255.0)
+    with pytest.raises(FrameError, match="uint8 or uint16"):
+        inspect_bits(np.zeros(3, np.float32))
+    from astropy.time import Time
+
+    assert epoch_from_name("x_2000-01-01T120000.png") == pytest.approx(2000.0)
+    assert epoch_from_name("2019-07-29_frame.tiff") == pytest.approx(Time("2019-07-29", scale="utc").jyear, abs=1e-6)
+    assert epoch_from_name(TETRA3["Alt40_Azi-45"]) == pytest.approx(Time("2019-07-29T20:47:26", scale="utc").jyear,
+                                                                    abs=1e-6)
+    assert epoch_from_name("frame.tiff") is None
+
+
+def test_psf_auto_on_real_frame(frames):
+    from startrack.psf_fit import estimate_sigma
+
+    f = frames["Alt60_Azi135"]
+    sx, sy, info = estimate_sigma(f.data, saturation=f.saturation)
+    # SOURCES / issue: sigma about 0.55-0.6 px, slightly elongated (wider in y on these frames)
+    assert 0.45 < sx < 0.7 and 0.5 < sy < 0.75
+    assert sy > sx
+    assert info["n_fit"] >= 10
+
+
+def test_cli_solve(real_dir, capsys):
+    from startrack.cli import main
+
+    f = real_dir / TETRA3["Alt40_Azi-45"]
+    rc = main(["solve", str(f), "--fov-deg", "11.4", "--estimator", "cog_lut", "--roi", "3", "--sigma-psf", "auto",
+               "--json", "-"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["solved"]
+    assert abs(out["ra_deg"] - PUBLISHED["Alt40_Azi-45"][0]) < 0.01
+    assert out["frame"]["bit_depth"] == 12
+    assert out["settings"]["sigma_psf"] == pytest.approx(0.59, abs=0.06)
+    assert len(out["matches"]) == out["n_matches"]
+    rc = main(["solve", str(real_dir / OST), "--fov-deg", "6.1"])
+    text = capsys.readouterr().out
+    assert rc == 1 and "NOT SOLVED" in text
