@@ -7,8 +7,9 @@ for each ROI size and dtype, on one core, and prints/writes:
 - ROIs per second (median of --repeat runs, CPU time of this process: the
   machine may be shared, and CPU time is less sensitive to that than wall time;
   wall-clock medians are recorded too),
-- the time per ROI as a ratio to ``cog`` in the same run, beside the paper's
-  Table 1 ratios (Matlab, 7x7),
+- the time per ROI as a ratio to ``cog`` in the same run (median over rounds
+  of the ratio of back-to-back timings of the estimator and cog), beside the
+  paper's Table 1 ratios (Matlab, 7x7),
 - the RMS x error of each estimator on the same data, with theory.crlb and
   theory.centroid_error for reference,
 - the issue's speed targets and whether they are met.
@@ -68,6 +69,25 @@ def estimators(sigma, k, read_noise_e):
     ]
 
 
+def paired(fn, ref, repeat):
+    """Median over `repeat` rounds of CPU time of `fn` and of `ref` run right after it, and of their ratio.
+
+    Timing the estimator and cog back to back in each round, and taking the
+    median of the per-round ratios, cancels most of the drift of a shared machine.
+    """
+    t_fn, t_ref, ratios, out = [], [], [], None
+    for _ in range(repeat):
+        c0 = time.process_time()
+        out = fn()
+        c1 = time.process_time()
+        ref()
+        c2 = time.process_time()
+        t_fn.append(c1 - c0)
+        t_ref.append(c2 - c1)
+        ratios.append((c1 - c0) / max(c2 - c1, 1e-9))
+    return float(np.median(t_fn)), float(np.median(t_ref)), float(np.median(ratios)), out
+
+
 def timed(fn, repeat):
     cpu, wall, out = [], [], None
     for _ in range(repeat):
@@ -109,14 +129,15 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
         for dtype in dtypes:
             data = data64.astype(dtype)
             rows = {}
+            cog = get_centroider("cog")
             for label, name, settings in estimators(sigma, k, read_noise_e):
                 est = get_centroider(name, **settings)
                 est(data[:100])  # warm-up: LUTs, caches
-                cpu, wall, xy = timed(lambda: est(data), repeat)
+                cpu, cpu_cog, ratio, xy = paired(lambda: est(data), lambda: cog(data), repeat)
                 err = xy[:, 0].astype(float) - x0
                 rows[label] = {
                     "name": name, "settings": {a: (b if not isinstance(b, float) else round(b, 6)) for a, b in settings.items()},
-                    "n": n, "cpu_s": cpu, "wall_s": wall, "rois_per_s": n / cpu,
+                    "n": n, "cpu_s": cpu, "cog_cpu_s_paired": cpu_cog, "paired_ratio": ratio, "rois_per_s": n / cpu,
                     "rms_x": float(np.sqrt(np.nanmean(err**2))), "nan_fraction": float(np.isnan(err).mean()),
                 }
             m = min(n_slow, n)
@@ -141,7 +162,8 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
                 rows[label]["rms_x_subset"] = float(np.sqrt(np.nanmean((xy[:, 0] - x0[:m]) ** 2)))
             base = rows["cog"]["cpu_s"] / rows["cog"]["n"]
             for label, r in rows.items():
-                r["ratio_to_cog"] = (r["cpu_s"] / r["n"]) / base
+                # paired ratio (median of back-to-back rounds) where measured, else per-ROI time / cog's
+                r["ratio_to_cog"] = r.get("paired_ratio", (r["cpu_s"] / r["n"]) / base)
                 r["paper_table1_ratio"] = PAPER_TABLE1.get(label)
                 tgt = TARGET_RATIO.get(label)
                 if label == "mle_fixed_bg":

@@ -25,10 +25,14 @@ Lost in space (:func:`identify`)
        `fov_tolerance` a wrong nominal field of view. Consistent catalogue
        triples must share one scale factor and the handedness of the detected
        triangle (the triangle step of Mortari's pyramid algorithm).
-    4. Each candidate is verified against the whole field instead of one
-       pyramid star: the focal length is rescaled by the triangle's scale,
-       the attitude solved (Wahba, :func:`wahba`), every catalogue star in
-       the field predicted and matched to the nearest detection within
+    4. Each candidate (the attitudes of all candidates of a triangle come
+       from one batched SVD) must first place a fourth distinct catalogue
+       star on one of the 3 x `n_brightest` brightest detections (the
+       pyramid star, checked for all candidates at once with the k-d tree).
+       Survivors are verified against the whole field: the focal length is
+       rescaled by the triangle's scale, the attitude solved (Wahba,
+       :func:`wahba`), every catalogue star in the field predicted and
+       matched to the nearest detection within
        `match_radius_px` (one to one). Under a wrong hypothesis each of the
        n other predicted stars finds a detection by chance with probability
        p = 1 - exp(-rho pi r^2) (rho the detection density per pixel, r the
@@ -115,7 +119,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import _starid
-from .camera import Camera, attitude_matrix, radecroll_from_matrix
+from .camera import Camera, radecroll_from_matrix
 from .catalog import apply_proper_motion, radec_to_vectors, read_bsc5
 from .errors import ParameterError, ShapeError, SolveError, check_finite, check_nonnegative, check_positive
 from .table import Table
@@ -1127,6 +1131,10 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         reason = (f"no triangle of the {nb} brightest detections matches the catalogue (V <= {stars.mag_limit:g}) "
                   f"at `fov_deg`={fov_deg:g} +- {100 * fov_tolerance:g}%: wrong field of view, or too few "
                   "catalogue stars in the field")
+    elif best[0] == 0:
+        reason = (f"no attitude hypothesis passed ({n_hyp} tested): none was confirmed by a fourth catalogue star "
+                  f"(V <= {stars.mag_limit:g}) among the {n_check} brightest detections. Too few catalogue stars in "
+                  "the field, or a wrong field of view")
     else:
         reason = (f"no attitude hypothesis passed ({n_hyp} tested): the best matched {best[0]} of {best[1]} predicted "
                   f"catalogue stars (V <= {stars.mag_limit:g}), false-match probability {best[2]:.3g}; needed "

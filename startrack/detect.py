@@ -89,6 +89,10 @@ class Background:
         Number of pixels the estimate used.
     noise_map : ndarray of shape (H, W) or None
         Local noise per pixel (local method with ``noise_map=True``), ADU.
+    grids : tuple or None
+        Local method: (level grid, noise grid or None, block size, OpenCV
+        interpolation flag), the block values the maps were interpolated
+        from (used to build the threshold map in one interpolation).
     """
 
     level: object
@@ -96,6 +100,7 @@ class Background:
     method: str
     n_samples: int
     noise_map: object = None
+    grids: object = None
 
     def at(self, x, y):
         """Background level (ADU) at integer pixels ``(x, y)`` (arrays of equal shape)."""
@@ -293,7 +298,7 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
         Size of the median filter applied to the grid of block values (odd;
         1 = none), which removes blocks lifted by a bright star.
     interpolation : {"linear", "cubic"}
-        How the block grid is interpolated to the full frame (``cv2.resize``;
+        How the block grid is interpolated to the full frame (``cv2.warpAffine``;
         block values sit at the block centres, and the grid is extended
         linearly by one block beyond the frame so that a gradient continues
         to the edges instead of flattening). Default "linear": exact on a
@@ -343,8 +348,15 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
     if n_used == 0:
         nanmap = np.full((h, w), np.nan, dtype=np.float32)
         return Background(nanmap, float("nan"), "local", 0)
+    q25 = q75 = None
     if n_used == pad.size:
-        med = np.median(blocks, axis=2)
+        # One partition of a contiguous copy gives the quartiles and the median.
+        blocks = np.ascontiguousarray(blocks)
+        m = blocks.shape[2]
+        kth = [(m - 1) // 4, (m - 1) // 2, m // 2, (3 * (m - 1)) // 4]
+        part = np.partition(blocks, sorted(set(kth)), axis=2)
+        med = 0.5 * (part[:, :, (m - 1) // 2] + part[:, :, m // 2])
+        q25, q75 = part[:, :, kth[0]], part[:, :, kth[3]]
         empty = np.zeros(med.shape, bool)
     else:
         blocks = np.where(np.isfinite(blocks), blocks, np.float32(np.nan))
@@ -365,13 +377,17 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
         noise = _difference_noise(frame, mask)
     nmap = None
     if noise_map and not clipped:
-        q25, q75 = np.nanpercentile(np.where(empty[:, :, None], np.nan, blocks), [25, 75], axis=2)
-        sig = (q75 - q25) * _IQR_TO_SIGMA
-        sig[empty | ~np.isfinite(sig)] = np.nanmedian(sig)
+        if q25 is None:
+            # (empty blocks hold zeros here, never NaN-only slices; their value is replaced)
+            q25, q75 = np.nanpercentile(blocks, [25, 75], axis=2)
+        sig = (q75 - q25).astype(np.float64) * _IQR_TO_SIGMA
+        good_sig = ~empty & np.isfinite(sig)
+        sig[~good_sig] = np.median(sig[good_sig]) if good_sig.any() else noise
         sig = _median_filter_grid(sig, filter_size)
-        sig = sig * (noise / np.median(sig))  # the level of the (unbiased) difference estimate
-        nmap = np.maximum(_upsample(sig, block_size, h, w, cv2.INTER_LINEAR), np.float32(0.0))
-    return Background(np.ascontiguousarray(level), noise, "local", n_used, nmap)
+        sig = np.maximum(sig * (noise / np.median(sig)), 0.0)  # the level of the (unbiased) difference estimate
+        nmap = _upsample(sig, block_size, h, w, cv2.INTER_LINEAR)
+    grids = (np.asarray(med, np.float64), None if nmap is None else sig, int(block_size), inter)
+    return Background(level, noise, "local", n_used, nmap, grids)
 
 
 def _extend_linear(grid, n: int = 1):
@@ -409,11 +425,16 @@ def _median_filter_grid(grid, size):
 
 
 def _upsample(grid, block_size, h, w, inter):
-    """Block grid (values at block centres) -> (h, w) float32 map; linear extrapolation beyond the outer centres."""
+    """Block grid (values at block centres) -> (h, w) float32 map; linear extrapolation beyond the outer centres.
+
+    One ``cv2.warpAffine`` straight to the frame shape: pixel x samples the
+    grid at (x + 1/2) / block_size - 1/2, plus one for the extrapolated ring.
+    """
     # One ring of linearly extrapolated blocks, so that gradients continue to the frame edge.
     g = np.ascontiguousarray(_extend_linear(grid, 1), dtype=np.float32)
-    big = cv2.resize(g, (g.shape[1] * block_size, g.shape[0] * block_size), interpolation=inter)
-    return np.ascontiguousarray(big[block_size : block_size + h, block_size : block_size + w])
+    s = 1.0 / block_size
+    m = np.array([[s, 0.0, 0.5 * s - 0.5 + 1.0], [0.0, s, 0.5 * s - 0.5 + 1.0]])
+    return cv2.warpAffine(g, m, (w, h), flags=inter | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _difference_noise(frame, mask=None, samples: int = GLOBAL_SAMPLES):
@@ -454,10 +475,17 @@ def estimate_background(frame, method: str = "global", *, mask=None, **options) 
 
 
 def threshold_level(background: Background, threshold: float):
-    """Detection level in frame units: background + `threshold` x noise (scalar or map)."""
+    """Detection level in frame units: background + `threshold` x noise (scalar, or a float32 map)."""
     check_nonnegative("threshold", threshold)
-    noise = background.noise if background.noise_map is None else background.noise_map
-    return background.level + threshold * noise
+    if background.noise_map is None:
+        return background.level + threshold * background.noise
+    g = background.grids
+    if g is not None and g[1] is not None and g[3] == cv2.INTER_LINEAR:
+        # Linear interpolation commutes with level + k noise: one interpolation of the grids.
+        h, w = np.shape(background.level)
+        return _upsample(g[0] + threshold * g[1], g[2], h, w, cv2.INTER_LINEAR)
+    return cv2.scaleAdd(np.asarray(background.noise_map, np.float32), float(threshold),
+                        np.asarray(background.level, np.float32))
 
 
 # -- maximum search ---------------------------------------------------------------------
@@ -487,13 +515,9 @@ def _above_mask(frame, level):
     level = np.asarray(level)
     if level.shape != frame.shape:
         raise ShapeError(f"`level` map must have the frame's shape {frame.shape}, got {level.shape}")
-    if np.issubdtype(frame.dtype, np.integer):
-        info = np.iinfo(frame.dtype)
-        thr = np.floor(level)
-        thr = np.clip(thr, info.min, info.max).astype(frame.dtype)
-        m = cv2.compare(frame, thr, cv2.CMP_GT)
-        return m
-    return cv2.compare(frame, np.ascontiguousarray(level, dtype=frame.dtype), cv2.CMP_GT)
+    # Compare in float32 (uint8/uint16/int16 values are exact in float32).
+    f32 = frame if frame.dtype == np.float32 else frame.astype(np.float32)
+    return cv2.compare(f32, np.ascontiguousarray(level, dtype=np.float32), cv2.CMP_GT)
 
 
 def find_maxima(frame, level, *, radius: int = 2, edge_margin: int = 0, method: str = "auto",

@@ -136,12 +136,15 @@ class Detector:
 
     @property
     def saturation_adu(self) -> float:
-        """Level at and above which a pixel may be saturated (full well or ADC), ADU.
+        """Level at and above which a pixel counts as saturated (full well or ADC), ADU.
 
-        min(2^bits - 1, round(full_well_e / gain + offset)): pipelines flag
-        pixels >= this value.
+        min(2^bits - 1, round((full_well_e - 3 read_noise_e) / gain + offset)):
+        a pixel at full well reads out with read noise on top (step 4), so the
+        full-well level is lowered by three read-noise widths; with
+        ``full_well_e=inf`` it is the ADC's top code. Pipelines flag pixels
+        >= this value.
         """
-        fw = self.full_well_e / self.gain_e_per_adu + self.offset_adu
+        fw = (self.full_well_e - 3.0 * self.read_noise_e) / self.gain_e_per_adu + self.offset_adu
         return float(min(self.max_adu, np.floor(fw + 0.5) if np.isfinite(fw) else np.inf))
 
     @property

@@ -75,6 +75,13 @@ def _as_frame(frame):
     return arr, orig_dtype
 
 
+def _typical(value) -> float:
+    """A scalar, or the median of a map on a 16-px grid (cheap; for the table's meta)."""
+    if np.ndim(value) == 0:
+        return float(value)
+    return float(np.median(np.asarray(value)[8::16, 8::16]))
+
+
 def _settings_key(name, settings):
     parts = []
     for k in sorted(settings):
@@ -558,7 +565,7 @@ def process_frame(
     noise_adu = bg.noise
     meta.update({"noise_adu": float(noise_adu), "noise_e": float(noise_adu * gain_e_per_adu),
                  "n_bad_pixels": int(np.count_nonzero(bad)) if bad is not None else 0})
-    meta["background_adu"] = float(np.median(bg.level)) if np.ndim(bg.level) else float(bg.level)
+    meta["background_adu"] = _typical(bg.level)
     if not np.isfinite(noise_adu) or not np.all(np.isfinite(meta["background_adu"])):
         meta["timings_ms"] = dict(timings, total=(time.perf_counter() - t_start) * 1e3)
         log.info("frame has no usable pixels: empty star table")
@@ -575,7 +582,7 @@ def process_frame(
     # 2. acquisition or tracking ---------------------------------------------------------------
     t0 = time.perf_counter()
     level = detect.threshold_level(bg, threshold)
-    meta["threshold_adu"] = float(np.median(level)) if np.ndim(level) else float(level)
+    meta["threshold_adu"] = _typical(level)
     pred_index = None
     if mode == "acquisition":
         search = frame
@@ -754,8 +761,8 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
     camera : Camera, optional
         For errors in arcsec.
     repeats : int
-        Time `repeats` runs of :func:`process_frame` (without truth) and
-        report the median, ms.
+        Time `repeats` runs of :func:`process_frame` (without truth, after
+        one untimed warm-up run) and report the median, ms.
     skip_missing : bool
         Leave out estimators that are not registered instead of raising.
     **settings
@@ -780,6 +787,7 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
             log.warning("estimator %r is not registered; skipped", name)
             continue
         kw = dict(settings, estimator=name, roi=k, sigma_psf=sigma_psf, read_noise_e=read_noise_e, camera=camera)
+        process_frame(frame, **kw)  # warm-up, untimed: one-off costs (a model LUT is built and cached)
         times = []
         for _ in range(max(1, int(repeats))):
             t = process_frame(frame, **kw)

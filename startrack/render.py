@@ -13,7 +13,9 @@ star), ``flux_frame_e`` (electrons of its stamp that landed on the frame),
 ``flags`` (:class:`~startrack.flags.Flag`: ``OUTSIDE_FRAME`` when the centre
 lies outside the frame area [-0.5, W - 0.5] x [-0.5, H - 0.5],
 ``PARTLY_OUTSIDE`` when the centre is on the frame but the stamp is cut by
-the edge), and ``mag`` (and ``ra``, ``dec`` for sky fields) where known.
+the edge, ``SATURATED`` when a pixel of the 3 x 3 around the star's centre
+pixel is at or above the detector's saturation level), and ``mag`` (and
+``ra``, ``dec`` for sky fields) where known.
 
 Reproducible renders: :func:`render_field` and :func:`render_sky_field` take
 an integer seed and return the settings dict that :func:`rerender` turns
@@ -295,9 +297,32 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     cols["flags"] = flags
     truth = Table(cols, {"psf": psf.describe(), "detector": detector.describe()})
     mean = signal + detector.mean_background_e()  # finite and >= 0 by construction: no re-validation
-    if not noise:
-        return mean, truth
-    return detector._record(mean, np.random.default_rng(rng)), truth
+    if noise:
+        frame = detector._record(mean, np.random.default_rng(rng))
+        level = detector.saturation_adu
+    else:
+        frame = mean
+        level = (detector.saturation_adu - detector.offset_adu) * detector.gain_e_per_adu
+    truth["flags"] = flags | _saturated(frame, level, stars, detector.shape)
+    return frame, truth
+
+
+def _saturated(frame, level, stars, shape):
+    """SATURATED bit for stars with a pixel >= `level` in the 3 x 3 pixels around their centre pixel."""
+    n = len(stars)
+    out = np.zeros(n, np.int64)
+    if n == 0 or not np.isfinite(level):
+        return out
+    h, w = shape
+    ix = np.floor(np.asarray(stars["x"], float) + 0.5).astype(np.int64)
+    iy = np.floor(np.asarray(stars["y"], float) + 0.5).astype(np.int64)
+    off = np.array([-1, 0, 1])
+    rows = iy[:, None, None] + off[None, :, None]
+    cols = ix[:, None, None] + off[None, None, :]
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    vals = np.where(inside, frame[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], -np.inf)
+    out[(vals >= level).any(axis=(1, 2))] = int(Flag.SATURATED)
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -510,6 +535,7 @@ def render_sky_field(
         "shape": list(detector.shape),
         "catalog": str(catalog),
         "attitude": {"ra_deg": ra, "dec_deg": dec, "roll_deg": roll, "quaternion": matrix_to_quaternion(R).tolist(),
+                     "matrix": R.tolist(),
                      "convention": "tetra3: roll = angle of north from image up, counter-clockwise"},
         "camera": camera.describe(),
         "sky": {"aperture_mm": float(aperture_mm), "mag_limit": None if mag_limit is None else float(mag_limit),
@@ -549,7 +575,7 @@ def rerender(settings: dict):
         sky = settings["sky"]
         att = settings["attitude"]
         return render_sky_field(
-            Camera.from_dict(settings["camera"]), {"quaternion": att["quaternion"]}, psf, det, settings["seed"],
+            Camera.from_dict(settings["camera"]), np.asarray(att["matrix"]), psf, det, settings["seed"],
             aperture_mm=sky["aperture_mm"], catalog=settings["catalog"], mag_limit=sky["mag_limit"],
             epoch=sky["epoch"], zero_point_photons=sky["zero_point_photons"], throughput=sky["throughput"],
             noise=settings["noise"], stamp_size=settings.get("stamp_size"),

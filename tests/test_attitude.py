@@ -172,10 +172,18 @@ def test_identify_random_fields(stars, seed):
     assert res.p_false < 1e-6
 
 
+def test_identify_tolerates_a_fov_error_within_the_tolerance(stars):
+    xy, ids, R = _field(stars, 250.0, -30.0, 200.0, noise_px=0.1, n_false=10)
+    for fov in (FOV * 0.992, FOV * 1.008):  # 0.8% off, inside the default 1% tolerance
+        res = A.identify(xy, SHAPE, fov, stars=stars)
+        assert res.solved, res.reason
+        assert res.fov_deg == pytest.approx(FOV, rel=2e-4)
+
+
 def test_identify_wrong_fov_gives_no_solution(stars):
     xy, ids, R = _field(stars, 200.0, 60.0, 10.0, n_false=40)
     for fov in (9.5, 13.5):
-        res = A.identify(xy, SHAPE, fov, stars=stars)
+        res = A.identify(xy, SHAPE, fov, stars=stars, n_brightest=9)  # 84 triangles: keeps the test short
         assert not res.solved
         assert "field of view" in res.reason
         assert np.isnan(res.ra_deg)

@@ -156,6 +156,12 @@ def test_cli_calibrate_model_measured_blind(tmp_path, capsys):
     capsys.readouterr()
     assert main(["process", fpaths[0], "--roi", "5", "--lut", str(tmp_path / "bl")]) == 2
     assert "ROI 3 cannot be applied" in capsys.readouterr().err
+    # a thresholded CoG's model LUT needs a flux, y phases, and a range where its S-curve is not flat
+    thr = ["calibrate", "model", "--estimator", "cog_threshold", "--set", "threshold=30", "--flux-e", "1000",
+           "--sigma-psf", "0.6", "--y-phases", "9", "--out", str(tmp_path / "thr")]
+    assert main(thr) == 2 and "`half_range`" in capsys.readouterr().err
+    assert main(thr + ["--half-range", "0.5"]) == 0
+    assert load_lut(tmp_path / "thr").settings["threshold"] == 30
     # bad input: mismatched truth count
     assert main(["calibrate", "measured", *fpaths, "--truth", tpaths[0], "--out", str(tmp_path / "x")]) == 2
     assert "`--truth` needs one CSV per frame" in capsys.readouterr().err

@@ -428,3 +428,61 @@ def test_sigma_psf_auto():
     assert t.meta["completeness"] == 1.0 and accuracy(t)["rms_x"] < 0.03
     # nothing to fit on a constant frame: an empty table, not an error
     assert len(process_frame(np.full((50, 50), 9, np.uint16), sigma_psf="auto")) == 0
+
+
+def test_noise_free_frame_is_exact():
+    """No noise: the pipeline's positions and fluxes are exact, and the CoG's error is the paper's Eq. 24."""
+    from startrack.theory import systematic_error
+
+    shape = (256, 256)
+    stars = random_stars(40, shape, (1e3, 1e5), rng=1, margin=6, min_separation=10)
+    frame, truth = render(stars, PixelGaussian(0.7), Detector(shape), noise=False, stamp_size=11)
+    for name in ("cog_lut", "mle"):
+        t = process_frame(frame, estimator=name, sigma_psf=0.7, read_noise_e=10.0, truth=truth)
+        assert t.meta["completeness"] == 1.0 and len(t) == 40
+        assert np.abs(t["err_x"]).max() < 1e-5 and np.abs(t["err_y"]).max() < 1e-5
+        assert np.allclose(t["flux_e"], t["truth_flux_e"], rtol=1e-5)
+    t = process_frame(frame, estimator="cog", sigma_psf=0.7, truth=truth)
+    assert np.all(t["roi_offset"] == 0)
+    ref_x = systematic_error(t["truth_x"] - t["roi_x"], 0.7, 3)
+    ref_y = systematic_error(t["truth_y"] - t["roi_y"], 0.7, 3)
+    # the light beyond the 11 x 11 render stamp (< 1e-12) is the only difference
+    assert np.allclose(t["err_x"], ref_x, atol=1e-9) and np.allclose(t["err_y"], ref_y, atol=1e-9)
+    assert np.abs(t["err_x"]).max() > 0.05  # the CoG's systematic error is really there
+
+
+def test_hot_pixel_is_flagged_and_stars_unaffected():
+    frame, truth = _small()
+    f = frame.copy()
+    f[70, 9] = 3000  # a lone spike far from the stars
+    t = process_frame(f, estimator="cog", truth=truth)
+    hot = (t["flags"] & Flag.HOT_PIXEL) != 0
+    assert hot.sum() == 1 and t["roi_x"][hot][0] == 9 and t["roi_y"][hot][0] == 70
+    assert t["truth_id"][hot][0] == -1 and t.meta["completeness"] == 1.0
+    assert not np.any(t["flags"][~hot] & Flag.HOT_PIXEL)
+    ref = process_frame(frame, estimator="cog", truth=truth)
+    order = np.argsort(t["truth_id"][~hot])
+    assert np.allclose(t.xy()[~hot][order], ref.xy()[np.argsort(ref["truth_id"])])
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.int32, np.uint32])
+def test_other_integer_dtypes(dtype):
+    frame, truth = _small()
+    f = frame.astype(dtype)
+    if dtype == np.int16:
+        f = f - 20  # bias-subtracted frames go negative
+    t = process_frame(f, estimator="cog_lut", sigma_psf=0.8, truth=truth)
+    ref = process_frame(frame, estimator="cog_lut", sigma_psf=0.8, truth=truth)
+    assert t.meta["completeness"] == 1.0
+    assert np.allclose(t.xy(), ref.xy(), atol=1e-9)
+
+
+def test_local_background_with_masked_regions():
+    frame, truth = _small()
+    g = frame.astype(float)
+    g[:40, :40] = np.nan  # whole blocks without a usable pixel
+    g[100, 100] = np.inf
+    t = process_frame(g, estimator="cog", truth=truth, background="local", background_options={"block_size": 32})
+    inside = (truth["x"] < 40.5) & (truth["y"] < 40.5)  # stars under the NaN square cannot be found
+    assert t.meta["n_matched"] == int(np.count_nonzero(~inside)) and t.meta["n_bad_pixels"] == 1601
+    assert t.meta["noise_e"] == pytest.approx(np.sqrt(25 + 1 / 12), rel=0.05)

@@ -180,7 +180,7 @@ def test_psf_auto_on_real_frame(frames):
     assert info["n_fit"] >= 10
 
 
-def test_cli_solve(real_dir, capsys):
+def test_cli_solve(real_dir, capsys, tmp_path):
     from startrack.cli import main
 
     f = real_dir / TETRA3["Alt40_Azi-45"]
@@ -195,3 +195,41 @@ def test_cli_solve(real_dir, capsys):
     rc = main(["solve", str(real_dir / OST), "--fov-deg", "6.1"])
     text = capsys.readouterr().out
     assert rc == 1 and "NOT SOLVED" in text
+    png = tmp_path / "solved.png"
+    rc = main(["solve", str(real_dir / TETRA3["Alt60_Azi-45"]), "--fov-deg", "11.4", "--overlay", str(png)])
+    text = capsys.readouterr().out
+    assert rc == 0 and "RA " in text and "HR" in text
+    assert png.stat().st_size > 10000
+    bad = tmp_path / "int32.tiff"
+    import cv2
+
+    cv2.imwrite(str(bad), np.zeros((8, 8), np.int32))
+    assert main(["solve", str(bad), "--fov-deg", "11.4"]) == 2
+    assert "int32" in capsys.readouterr().err
+
+
+def test_tracking_from_a_perturbed_published_attitude(frames):
+    from scipy.spatial.transform import Rotation
+
+    from startrack.pipeline import process_frame
+
+    ra, dec, roll, fov = PUBLISHED["Alt60_Azi-45"]
+    f = frames["Alt60_Azi-45"]
+    stars = process_frame(f.data, estimator="cog", roi=5, background="local", saturation=f.saturation)
+    R0 = Rotation.from_rotvec(np.radians([0.02, -0.02, 0.03])).as_matrix() @ attitude_matrix(ra, dec, roll)
+    res = A.track(np.column_stack([stars["x"], stars["y"]]), f.data.shape, R0, fov_deg=11.4, epoch=f.epoch,
+                  match_radius_px=5.0)
+    assert res.solved, res.reason
+    boresight = A._starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+    assert boresight < 20.0
+    assert res.fov_deg == pytest.approx(fov, rel=5e-4)
+
+
+def test_proper_motion_is_applied(frames):
+    # Arcturus-like fast movers aside, BSC stars move up to ~1"/yr: over 19.6 years several arcsec
+    s2000 = A.reference_stars()
+    s2019 = A.reference_stars(epoch=frames["Alt40_Azi-45"].epoch)
+    moved = A._starid.separation(s2000.vectors, s2019.vectors) / A.ARCSEC
+    i = int(np.flatnonzero(s2000.ids == 5340)[0])  # Arcturus: 2.28"/yr total proper motion
+    assert moved[i] == pytest.approx(2.275 * 19.574, rel=0.01)
+    assert np.median(moved) > 0.5

@@ -251,3 +251,58 @@ def test_bad_inputs():
     before = stars.copy()
     render(stars, psf, det, rng=0)
     assert np.array_equal(before["x"], stars["x"]) and np.array_equal(before["flux_e"], stars["flux_e"])
+
+
+def test_shipped_synthetic_frames_rerender_exactly():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "synthetic"
+    sidecars = sorted(folder.glob("*.json"))
+    if not sidecars:
+        pytest.skip(f"no synthetic frames in {folder} (run scripts/make_synthetic.py)")
+    for side in sidecars:
+        settings = io.read_sidecar(side)
+        frame, truth, _ = rerender(settings)
+        assert np.array_equal(frame, io.read_frame(folder / settings["frame"])), side.name
+        stored = io.read_truth(folder / settings["truth"])
+        assert np.allclose(stored["x"], truth["x"], rtol=0, atol=1e-12) and np.array_equal(stored["id"], truth["id"])
+
+
+def test_cli_random_and_sky(tmp_path, capsys):
+    import json
+
+    from startrack.cli import main
+
+    out = tmp_path / "f.png"
+    rc = main(["render", "--shape", "64", "80", "--stars", "5", "--sigma-psf", "0.7", "--read-noise", "10",
+               "--seed", "9", "--out", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["stars"] == 5 and summary["dtype"] == "uint16"
+    side = io.read_sidecar(tmp_path / "f.json")
+    assert side["seed"] == 9 and side["detector"]["read_noise_e"] == 10.0
+    assert np.array_equal(rerender(side)[0], io.read_frame(out))
+    assert len(io.read_truth(tmp_path / "f.truth.csv")) == 5
+    sky = tmp_path / "sky.tiff"
+    rc = main(["render", "--catalog", "bsc5", "--ra-deg", str(ALT40[0]), "--dec-deg", str(ALT40[1]), "--roll-deg",
+               str(ALT40[2]), "--fov-deg", str(FOV40), "--shape", "768", "1024", "--mag-limit", "6", "--out", str(sky)])
+    assert rc == 0
+    t = io.read_truth(tmp_path / "sky.truth.csv")
+    assert t["id"][0] == 4301
+    # bad input: a clear error, exit code 2, nothing written
+    rc = main(["render", "--shape", "0", "10", "--out", str(tmp_path / "bad.png")])
+    assert rc == 2 and "`shape`" in capsys.readouterr().err
+    rc = main(["render", "--read-noise", "-1", "--out", str(tmp_path / "bad.png")])
+    assert rc == 2 and "`read_noise_e`" in capsys.readouterr().err
+    assert not list(tmp_path.glob("bad*"))
+
+
+def test_saturated_stars_flagged():
+    det = Detector((40, 40), read_noise_e=5.0, full_well_e=20000.0, offset_adu=100.0)
+    stars = Table({"id": [0, 1], "x": [10.0, 30.0], "y": [10.0, 30.0], "flux_e": [1e6, 1e3]})
+    frame, truth = render(stars, PixelGaussian(0.7), det, rng=1)
+    assert det.saturation_adu == 20100 - 15
+    assert abs(int(frame[10, 10]) - 20100) < 25 and frame[10, 10] >= det.saturation_adu
+    assert truth["flags"].tolist() == [int(Flag.SATURATED), 0]
+    mean, truth0 = render(stars, PixelGaussian(0.7), det, noise=False)
+    assert truth0["flags"].tolist() == [int(Flag.SATURATED), 0]

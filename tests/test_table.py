@@ -50,3 +50,13 @@ def test_atomic_write_leaves_no_partial(tmp_path, monkeypatch):
         atomic_write_text(p, "new")
     assert p.read_text() == "old"
     assert [f.name for f in tmp_path.iterdir()] == ["a.txt"]
+
+
+def test_atomic_write_has_normal_permissions(tmp_path):
+    import os
+
+    p = tmp_path / "b.txt"
+    atomic_write_text(p, "x")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (p.stat().st_mode & 0o777) == (0o666 & ~umask)

@@ -96,15 +96,20 @@ def gauss_profiles(x0, k: int, sigma, *, deriv: bool = True):
     """
     from scipy.special import ndtr
 
+    x0 = np.asarray(x0, dtype=np.float64)
     edges = np.arange(k + 1, dtype=np.float64) - (k // 2 + 0.5)
-    e = (edges[None, :] - np.asarray(x0, dtype=np.float64)[:, None]) * (1.0 / sigma)
+    # computed edge-major, (k + 1, n), so that every elementwise pass runs over long rows
+    e = (edges[:, None] - x0[None, :]) * (1.0 / sigma)
     cdf = ndtr(e)
-    f = cdf[:, 1:] - cdf[:, :-1]
+    f = (cdf[1:] - cdf[:-1]).T.copy()
     if not deriv:
         return f
-    pdf = np.exp(-0.5 * e * e)
-    df = (pdf[:, :-1] - pdf[:, 1:]) * (_INV_SQRT_2PI / sigma)
-    return f, df
+    np.multiply(e, e, out=e)
+    e *= -0.5
+    np.exp(e, out=e)
+    df = e[:-1] - e[1:]
+    df *= _INV_SQRT_2PI / sigma
+    return f, df.T.copy()
 
 
 class EstimatorBase:
@@ -134,3 +139,30 @@ def finish(xy, flags, bad, dtype):
         xy = np.array(xy, dtype=np.float64, copy=True)
         xy[bad] = np.nan
     return np.asarray(xy, dtype=dtype), flags
+
+
+#: rows per chunk for the iterative estimators: keeps their (chunk, k, k) work arrays in
+#: the CPU cache (measured ~2x faster than one pass over 1e5 ROIs); results do not depend on it
+CHUNK = 8192
+
+
+def run_chunked(fn, rois, mask, chunk=None):
+    """Call ``fn(rois_part, mask_part)`` on consecutive row chunks and join the results.
+
+    `fn` returns a tuple of arrays or a dict of arrays, each with the rows as
+    first axis. The batch and mask shapes are checked first, so errors do not
+    depend on the chunking. This is a loop over memory chunks, not over ROIs.
+    """
+    arr = as_roi_batch(rois)
+    if mask is not None and np.shape(mask) != arr.shape:
+        raise ShapeError(f"`mask` must have the shape of `rois` {arr.shape}, got {np.shape(mask)}")
+    n = arr.shape[0]
+    chunk = CHUNK if chunk is None else int(chunk)
+    if n <= chunk:
+        return fn(arr, mask)
+    m = None if mask is None else np.asarray(mask)
+    parts = [fn(arr[i : i + chunk], None if m is None else m[i : i + chunk]) for i in range(0, n, chunk)]
+    first = parts[0]
+    if isinstance(first, dict):
+        return {key: np.concatenate([p[key] for p in parts]) for key in first}
+    return tuple(np.concatenate([p[j] for p in parts]) for j in range(len(first)))

@@ -66,6 +66,57 @@ def check_lut_invertible(sigma_psf: float, roi: int):
                       sigma_psf, roi)
 
 
+class _FastInverse:
+    """Exactly the inverse of :meth:`startrack.calibration.Lut.invert`, faster.
+
+    The same piecewise-linear function (linear interpolation between table
+    nodes, linear extrapolation with the end segments, no clipping), but the
+    segment of each value is found by index arithmetic on buckets no wider
+    than the smallest node spacing (each holds at most one node, so one
+    comparison finishes the search) instead of a binary search. Results agree
+    with ``Lut.invert`` to rounding (tested).
+    """
+
+    def __init__(self, true, measured, max_buckets=200_000):
+        t = np.asarray(true, dtype=np.float64)
+        m = np.asarray(measured, dtype=np.float64)
+        self.ok = False
+        dm = np.diff(m)
+        if m.size < 2 or not np.all(dm > 0):
+            return
+        h = float(dm.min())
+        nb = int(np.floor((m[-1] - m[0]) / h)) + 1
+        if nb > max_buckets:
+            return
+        self.nseg = m.size - 1
+        self.slope = np.diff(t) / dm
+        self.icpt = t[:-1] - m[:-1] * self.slope
+        self.m = m
+        self.m0 = float(m[0])
+        self.invh = 1.0 / h
+        self.nb = nb
+        starts = self.m0 + np.arange(nb) * h
+        self.bstart = np.clip(np.searchsorted(m, starts, side="right") - 1, 0, self.nseg - 1)
+        self.ok = True
+
+    def __call__(self, z, flag=False):
+        """Inverse at `z` (any shape); with `flag`, also a per-row bool: some axis outside the table."""
+        z = np.asarray(z, dtype=np.float64)
+        u = (z - self.m0) * self.invh
+        if flag:
+            with np.errstate(invalid="ignore"):
+                ext = ((u < 0) | (z > self.m[-1])).any(axis=-1)
+        np.clip(u, 0, self.nb - 1, out=u)
+        with np.errstate(invalid="ignore"):
+            b = u.astype(np.intp)  # NaN rows: any index (mode="clip"); their result stays NaN
+        j = self.bstart.take(b, mode="clip")
+        j += (z >= self.m.take(j + 1, mode="clip")) & (j < self.nseg - 1)
+        out = self.slope.take(j)
+        out *= z
+        out += self.icpt.take(j)
+        return (out, ext) if flag else out
+
+
 def _batch_k(rois) -> int:
     return as_roi_batch(rois).shape[-1]
 
@@ -149,6 +200,7 @@ class CogLut(EstimatorBase):
         self.roi = roi
         self._lut = lut
         self._luts = {}
+        self._fast = {}
         self._settings = {"sigma_psf": sigma_psf, "roi": roi}
         if lut is not None:
             self._settings["lut"] = lut
@@ -168,6 +220,20 @@ class CogLut(EstimatorBase):
             self._luts[k] = lut
         return lut
 
+    def _inverse_for(self, lut):
+        """A fast exact inverse for calibration.Lut tables (else None: use ``lut.apply``)."""
+        from ..calibration import Lut
+
+        if not isinstance(lut, Lut):
+            return None
+        key = id(lut)
+        fast = self._fast.get(key)
+        if fast is None:
+            fast = _FastInverse(lut.true, lut.measured)
+            self._fast[key] = fast if fast.ok else False
+            fast = self._fast[key]
+        return fast or None
+
     def with_flags(self, rois, mask=None):
         """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
         xy, flags = cog_with_flags(rois, mask)
@@ -175,6 +241,11 @@ class CogLut(EstimatorBase):
         lut = self.lut_for(k)
         if xy.shape[0] == 0:
             return xy, flags
+        fast = self._inverse_for(lut)
+        if fast is not None:
+            out, ext = fast(xy, flag=True)
+            flags[ext] |= int(Flag.LUT_EXTRAPOLATED)
+            return out.astype(xy.dtype, copy=False), flags
         out = np.asarray(lut.apply(xy))
         if out.shape != xy.shape:
             raise CalibrationError(f"`lut.apply` returned shape {out.shape}; expected {xy.shape}")

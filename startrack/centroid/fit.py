@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ParameterError, check_finite, check_nonnegative, check_positive
 from ..flags import Flag
-from ._batch import EstimatorBase, gauss_profiles, prepare
+from ._batch import EstimatorBase, gauss_profiles, prepare, run_chunked
 from .cog import _weighted_cog
 
 
@@ -364,6 +364,9 @@ class Lsq(EstimatorBase):
 
     def fit(self, rois, mask=None):
         """Full fit result: dict with ``xy`` (n, 2), ``flux``, ``background``, ``n_iter``, ``flags``."""
+        return run_chunked(self._fit, rois, mask)
+
+    def _fit(self, rois, mask):
         data, good, flags = prepare(rois, mask)
         n, k, _ = data.shape
         xy0, flags, F0, b0 = _start(data, flags, self.background)

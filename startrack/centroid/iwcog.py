@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import ParameterError, check_choice, check_positive
 from ..flags import Flag
-from ._batch import EstimatorBase, gauss_profiles, pixel_coords, prepare
+from ._batch import EstimatorBase, gauss_profiles, pixel_coords, prepare, run_chunked
 from .cog import _weighted_cog
 
 
@@ -34,7 +34,9 @@ class IWCog(EstimatorBase):
         w_ij = exp(-[(x_i - xc)^2 + (y_j - yc)^2] / (2 sigma_w^2)).
     tol : float
         Convergence tolerance on the change of x and y per iteration, in
-        pixels (> 0). Default 1e-5.
+        pixels (> 0). Default 1e-4, well below the statistical error of any
+        case the paper studies (>= 0.007 px); with the acceleration the
+        distance left to the fixed point is smaller still.
     max_iter : int
         Limit on the number of weighted-CoG evaluations (>= 1). Default 100.
         A row that has not converged is NaN and flagged NOT_CONVERGED.
@@ -68,7 +70,7 @@ class IWCog(EstimatorBase):
 
     name = "iwcog"
 
-    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-5, max_iter=100, accelerate=True):
+    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-4, max_iter=100, accelerate=True):
         if sigma_w is None:
             if sigma_psf is None:
                 raise ParameterError("`sigma_psf` (or `sigma_w`) is required, got None")
@@ -99,8 +101,8 @@ class IWCog(EstimatorBase):
 
     def _step(self, x, y, A, c, k):
         """One IWCoG evaluation G(x, y) for the active rows: the weighted CoG about (x, y)."""
-        wx = self._weights(x, k)
-        wy = self._weights(y, k)
+        w = self._weights(np.concatenate([x, y]), k)  # x and y weights in one call
+        wx, wy = w[: x.size], w[x.size :]
         u = np.matmul(wy[:, None, :], A)[:, 0, :]  # (na, 2k): y-weighted column sums of [I | I y]
         uw = u[:, :k] * wx
         den = uw.sum(axis=1)
@@ -112,6 +114,9 @@ class IWCog(EstimatorBase):
 
     def with_flags(self, rois, mask=None):
         """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
+        return run_chunked(self._with_flags, rois, mask)
+
+    def _with_flags(self, rois, mask):
         data, good, flags = prepare(rois, mask)
         xy0, flags = _weighted_cog(data, flags)
         n, k, _ = data.shape

@@ -45,7 +45,7 @@ __all__ = ["Mle"]
 import numpy as np
 
 from ..errors import check_nonnegative, check_positive
-from ._batch import EstimatorBase, prepare
+from ._batch import EstimatorBase, prepare, run_chunked
 from .fit import _background_setting, _check_iter, _finish_fit, _start, fisher_matrix, separable_fit
 
 
@@ -124,6 +124,9 @@ class Mle(EstimatorBase):
             fitted parameters at the estimate (only if `return_crlb`);
             ``n_iter`` (n,); ``flags`` (n,) int64. Failed rows are NaN.
         """
+        return run_chunked(lambda r, m: self._fit(r, m, return_crlb), rois, mask)
+
+    def _fit(self, rois, mask, return_crlb):
         data, good, flags = prepare(rois, mask)
         n, k, _ = data.shape
         xy0, flags, F0, b0 = _start(data, flags, self.background)

@@ -68,6 +68,7 @@ def register(subparsers) -> None:
     m.add_argument("--nodes", type=int, default=2001, help="table nodes over [-K/2, K/2] (default 2001)")
     m.add_argument("--flux-e", type=float, default=1.0, help="star flux in e- (matters for thresholded estimators)")
     m.add_argument("--y-phases", type=int, default=1, help="average over this many y0 phases (non-separable estimators)")
+    m.add_argument("--half-range", type=float, default=None, help="table over [-H, H] px (default K/2)")
     m.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="estimator settings, e.g. threshold=30")
     _add_out(m)
     m.set_defaults(func=_cmd_model)
@@ -166,6 +167,7 @@ def _cmd_model(args) -> int:
         n_nodes=args.nodes,
         flux_e=args.flux_e,
         n_y_phases=args.y_phases,
+        half_range=args.half_range,
         **_settings(args.set),
     )
     paths = lut.save(args.out)

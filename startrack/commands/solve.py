@@ -42,6 +42,8 @@ def register(subparsers) -> None:
                    help="background estimate (default local)")
     p.add_argument("--threshold", type=float, default=5.0, metavar="T",
                    help="detection threshold in units of the background noise (default 5)")
+    p.add_argument("--gain", type=float, default=1.0, metavar="G",
+                   help="electrons per stored unit (default 1); matters for estimators with a noise model (mle)")
     p.add_argument("--saturation", type=float, default=None, metavar="ADU",
                    help="saturation level (default: from the data's bit depth, e.g. 65520 for 12-bit << 4)")
     p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
@@ -85,6 +87,7 @@ def _cmd_solve(args) -> int:
         background=args.background,
         epoch=epoch,
         saturation=rf.saturation,
+        process_kw={"gain_e_per_adu": args.gain},
         fov_tolerance=args.fov_tolerance,
         mag_limit=args.mag_limit,
         min_matches=args.min_matches,
@@ -129,8 +132,9 @@ def _overlay(frame, stars, res, args):
 
 
 def _print(res, rf, stars, args):
-    print(f"frame     {args.frame}  {rf.data.shape[1]}x{rf.data.shape[0]}, {rf.bit_depth}-bit"
-          f"{f' (shifted by {rf.shift})' if rf.shift else ''}, {len(stars)} detections, "
+    depth = f"{rf.bit_depth}-bit" if rf.bit_depth is not None else f"{rf.data.dtype} float"
+    print(f"frame     {args.frame}  {rf.data.shape[1]}x{rf.data.shape[0]}, {depth}"
+          f"{f' (shifted by {rf.shift})' if rf.shift else ''}, {rf.channels} channel(s), {len(stars)} detections, "
           f"epoch {res.epoch:.2f}")
     if not res.solved:
         print(f"NOT SOLVED: {res.reason}")

@@ -185,3 +185,19 @@ def test_bad_mask_shape_raises(name):
 
     with pytest.raises(ShapeError, match="mask"):
         make(name)(np.ones((2, 5, 5)), mask=np.zeros((2, 3, 3), dtype=bool))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_results_do_not_depend_on_chunking(name, monkeypatch):
+    import startrack.centroid._batch as batch
+
+    rois = noisy_rois(k=5, n=10)
+    mask = np.zeros(rois.shape, dtype=bool)
+    mask[3, 0, 0] = True
+    whole = estimate_with_flags(make(name), rois, mask)
+    monkeypatch.setattr(batch, "CHUNK", 3)
+    parts = estimate_with_flags(make(name), rois, mask)
+    np.testing.assert_allclose(parts[0], whole[0], atol=1e-12)
+    np.testing.assert_array_equal(parts[1], whole[1])
+    with pytest.raises(Exception, match="mask"):
+        make(name)(rois, mask=mask[:9])

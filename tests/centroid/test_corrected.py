@@ -131,3 +131,24 @@ def test_extrapolation_flagged_not_clipped():
     slope = (lut.true[-1] - lut.true[-2]) / (lut.measured[-1] - lut.measured[-2])
     assert xy[0, 0] == pytest.approx(lut.true[-1] + (1.0 - hi) * slope)
     assert flags[0] & Flag.LUT_EXTRAPOLATED and not flags[1] & Flag.LUT_EXTRAPOLATED
+
+
+@pytest.mark.parametrize("sigma, k", [(0.45, 3), (0.6, 7), (1.5, 5)])
+def test_fast_inverse_equals_lut_invert(sigma, k):
+    from startrack.centroid.corrected import _FastInverse
+
+    lut = model_lut("cog", PixelGaussian(sigma), k)
+    fast = _FastInverse(lut.true, lut.measured)
+    assert fast.ok
+    rng = np.random.default_rng(1)
+    z = np.concatenate([rng.uniform(-k / 2 - 1, k / 2 + 1, 20000), lut.measured, [np.nan, np.inf, -np.inf]])
+    a, b = fast(z), lut.invert(z)
+    np.testing.assert_allclose(a[:-3], b[:-3], atol=1e-13, rtol=0)  # incl. nodes and extrapolation
+    assert np.isnan(a[-3])
+
+
+def test_cog_lut_equals_lut_apply():
+    rois, _, _ = tracking_rois(2000, 1e3, 0.6, 3, rng=2)
+    est = get_centroider("cog_lut", sigma_psf=0.6, roi=3)
+    ref = est.lut_for(3).apply(get_centroider("cog")(rois))
+    np.testing.assert_allclose(est(rois), ref, atol=1e-13)

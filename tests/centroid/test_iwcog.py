@@ -53,8 +53,8 @@ def test_iwcog_matches_per_roi_reference(weight, sigma_w, accelerate):
 
 def test_acceleration_needs_fewer_evaluations():
     rois, _, _ = tracking_rois(200, 3e3, 0.8, 7, rng=4)
-    assert np.isfinite(get_centroider("iwcog", sigma_psf=0.8, max_iter=10)(rois)).all()
-    assert np.isnan(get_centroider("iwcog", sigma_psf=0.8, max_iter=10, accelerate=False)(rois)).mean() > 0.5
+    assert np.isfinite(get_centroider("iwcog", sigma_psf=0.8, max_iter=10, tol=1e-5)(rois)).all()
+    assert np.isnan(get_centroider("iwcog", sigma_psf=0.8, max_iter=10, tol=1e-5, accelerate=False)(rois)).mean() > 0.5
 
 
 def test_rows_are_independent_of_the_batch():
