@@ -496,12 +496,26 @@ class Camera:
         xy : ndarray of shape (n, 2)
             (x, y) pixel positions; NaN for directions behind the camera.
         on_frame : ndarray of bool, shape (n,)
-            True where the position lands on the frame.
+            True where the position lands on the frame. With distortion,
+            directions far outside the field (undistorted radius beyond 1.2
+            times that of the frame corners) are never on the frame, even
+            where the distortion polynomial folds them back onto it.
         """
         R = as_attitude_matrix(attitude)
         v = radec_to_vectors(ra, dec) @ R.T
         xy = self.vectors_to_pixels(v)
-        return xy, self.contains(xy, margin) & np.all(np.isfinite(xy), axis=1)
+        on = self.contains(xy, margin) & np.all(np.isfinite(xy), axis=1)
+        if self.dist_coeffs is not None and on.any():
+            # polynomial distortion folds far off-axis directions back into the frame: keep only
+            # directions whose undistorted radius is within reach of the frame's own (corners + 20%)
+            h, w = self.shape
+            m = max(0.0, -float(margin)) + 1.0
+            corners = np.array([[-m, -m], [w - 1 + m, -m], [-m, h - 1 + m], [w - 1 + m, h - 1 + m]])
+            r_max = np.nanmax(np.hypot(*self._normalised(corners).T))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r = np.hypot(v[:, 0], v[:, 1]) / v[:, 2]
+            on &= r <= 1.2 * r_max
+        return xy, on
 
     def pixels_to_radec(self, xy, attitude):
         """(ra, dec), radians, of pixel positions (n, 2) under `attitude`."""

@@ -272,8 +272,10 @@ def mag_to_electrons(
 
     Examples
     --------
-    >>> float(mag_to_electrons(0.0, aperture_mm=1000 * 2 / np.sqrt(np.pi), exposure_s=1.0))  # 1 m^2
-    8800000000.0
+    >>> round(float(mag_to_electrons(0.0, aperture_mm=1000 * 2 / np.sqrt(np.pi), exposure_s=1.0)))  # 1 m^2
+    8800000000
+    >>> round(float(mag_to_electrons(6.0, aperture_mm=18.4, exposure_s=0.2, qe=0.6)))  # V 6, f/1.9 35 mm lens
+    1118
     """
     mag = np.asarray(mag, dtype=float)
     check_finite("mag", mag)

@@ -186,3 +186,37 @@ def test_bad_inputs():
         quaternion_to_matrix([0, 0, 0, 0])
     with pytest.raises(ShapeError, match="`attitude`"):
         as_attitude_matrix([1.0, 2.0])
+
+
+@pytest.mark.parametrize("dist", [None, [-0.02, 0.003, 0.0, 0.0, 0.0]])
+def test_angle_between_projected_stars_is_catalogue_separation(dist):
+    cat = read_bsc5()
+    cam = Camera.from_fov(ALT40["fov"], SHAPE, dist_coeffs=dist)
+    xy, on = cam.project(cat["ra"], cat["dec"], (ALT40["ra"], ALT40["dec"], ALT40["roll"]))
+    xy = xy[on]
+    v = radec_to_vectors(cat["ra"][on], cat["dec"][on])
+    i, j = np.triu_indices(len(xy), 1)
+    sep = np.arctan2(np.linalg.norm(np.cross(v[i], v[j]), axis=1), np.sum(v[i] * v[j], axis=1))
+    got = cam.angle_between(xy[i], xy[j])
+    assert len(sep) > 50
+    assert np.abs(np.degrees(got - sep)).max() * 3600 < 1e-6  # arcsec
+    # and back to the sky
+    ra, dec = cam.pixels_to_radec(xy, (ALT40["ra"], ALT40["dec"], ALT40["roll"]))
+    assert np.allclose(radec_to_vectors(ra, dec), v, atol=1e-12)
+
+
+def test_distortion_fold_back_is_not_on_frame():
+    from startrack.catalog import vectors_to_radec
+
+    # strong barrel distortion: r_d = r (1 + k1 r^2) has a maximum at r = 1/sqrt(-3 k1) and folds back
+    cam = Camera(shape=(500, 500), focal_length_px=400.0, dist_coeffs=[-0.3, 0, 0, 0, 0])
+    far = np.array([[1.6, 0.0, 1.0]])  # r = 1.6: r_d = 1.6 (1 - 0.768) = 0.37 -> lands on the frame
+    assert cam.contains(cam.vectors_to_pixels(far))[0]
+    R = attitude_matrix(0.0, 0.0, 0.0)
+    ra, dec = vectors_to_radec(far @ R)  # v_icrs = R^T v_cam
+    _, on = cam.project(ra, dec, R)
+    assert not on[0]
+    near = cam.pixels_to_vectors([[400.0, 300.0]])
+    ra2, dec2 = vectors_to_radec(near @ R)
+    xy2, on2 = cam.project(ra2, dec2, R)
+    assert on2[0] and np.allclose(xy2[0], [400.0, 300.0], atol=1e-6)

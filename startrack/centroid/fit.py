@@ -401,10 +401,13 @@ class ILSQF(EstimatorBase):
         Default 0.0 (fixed, the paper's model); "free" adds b to the simplex.
     xatol : float
         Simplex convergence in the parameters (px; the amplitude is fitted
-        relative to the ROI sum). Default 1e-8.
+        relative to the ROI sum). Default 1e-8. The objective tolerance is
+        1e-15 on the sum of squares of the ROI normalised by its sum (a
+        stricter one makes the simplex shrink endlessly on some noisy ROIs).
     max_iter : int
-        Nelder-Mead iteration limit (default 2000); rows that hit it are NaN
-        and NOT_CONVERGED.
+        Nelder-Mead iteration limit (default 10000; a few in 1000 noisy ROIs
+        need more than 2000 to meet `xatol`); rows that hit it are NaN and
+        NOT_CONVERGED.
 
     Notes
     -----
@@ -415,7 +418,7 @@ class ILSQF(EstimatorBase):
 
     name = "ilsqf"
 
-    def __init__(self, *, sigma_psf, background=0.0, xatol=1e-8, max_iter=2000):
+    def __init__(self, *, sigma_psf, background=0.0, xatol=1e-8, max_iter=10000):
         check_positive("sigma_psf", sigma_psf)
         check_positive("xatol", xatol)
         self.sigma_psf = float(sigma_psf)
@@ -460,7 +463,7 @@ class ILSQF(EstimatorBase):
             simplex = np.vstack([p0] + [np.asarray(p0) + np.eye(len(p0))[i] * step[i] for i in range(len(p0))])
             r = minimize(
                 cost, p0, method="Nelder-Mead",
-                options={"xatol": self.xatol, "fatol": 1e-18, "maxiter": self.max_iter, "maxfev": 4 * self.max_iter,
+                options={"xatol": self.xatol, "fatol": 1e-15, "maxiter": self.max_iter, "maxfev": 4 * self.max_iter,
                          "initial_simplex": simplex},
             )
             res["x"][m], res["y"][m], res["F"][m] = r.x[0], r.x[1], r.x[2] * scale

@@ -34,9 +34,9 @@ class IWCog(EstimatorBase):
         w_ij = exp(-[(x_i - xc)^2 + (y_j - yc)^2] / (2 sigma_w^2)).
     tol : float
         Convergence tolerance on the change of x and y per iteration, in
-        pixels (> 0). Default 1e-4, well below the statistical error of any
-        case the paper studies (>= 0.007 px); with the acceleration the
-        distance left to the fixed point is smaller still.
+        pixels (> 0). Default 1e-5 (model LUTs of this estimator rely on
+        it); 1e-4 is ample for noisy data (statistical errors >= 0.007 px in
+        the paper's cases) and saves about one evaluation.
     max_iter : int
         Limit on the number of weighted-CoG evaluations (>= 1). Default 100.
         A row that has not converged is NaN and flagged NOT_CONVERGED.
@@ -70,7 +70,7 @@ class IWCog(EstimatorBase):
 
     name = "iwcog"
 
-    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-4, max_iter=100, accelerate=True):
+    def __init__(self, *, sigma_psf=None, sigma_w=None, weight="pixel", tol=1e-5, max_iter=100, accelerate=True):
         if sigma_w is None:
             if sigma_psf is None:
                 raise ParameterError("`sigma_psf` (or `sigma_w`) is required, got None")
@@ -102,13 +102,14 @@ class IWCog(EstimatorBase):
     def _step(self, x, y, A, c, k):
         """One IWCoG evaluation G(x, y) for the active rows: the weighted CoG about (x, y)."""
         w = self._weights(np.concatenate([x, y]), k)  # x and y weights in one call
+        w = w.astype(A.dtype, copy=False)  # float32 batches are weighted in float32
         wx, wy = w[: x.size], w[x.size :]
         u = np.matmul(wy[:, None, :], A)[:, 0, :]  # (na, 2k): y-weighted column sums of [I | I y]
         uw = u[:, :k] * wx
-        den = uw.sum(axis=1)
+        den = uw.sum(axis=1, dtype=np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
-            xn = uw @ c / den
-            yn = np.einsum("ni,ni->n", u[:, k:], wx) / den
+            xn = (uw @ c.astype(A.dtype)).astype(np.float64) / den
+            yn = np.einsum("ni,ni->n", u[:, k:], wx).astype(np.float64) / den
         bad = ~(den > 0) | ~np.isfinite(xn) | ~np.isfinite(yn)
         return xn, yn, bad
 
@@ -127,7 +128,7 @@ class IWCog(EstimatorBase):
         c = pixel_coords(k)
         # [I | I * y_j] side by side: one contraction with the y-weight gives both sums.
         act = np.flatnonzero(np.isfinite(xy[:, 0]))
-        A = np.concatenate([data[act], data[act] * c[None, :, None].astype(dtype)], axis=2).astype(np.float64)
+        A = np.concatenate([data[act], data[act] * c[None, :, None].astype(dtype)], axis=2)  # data dtype
         x = xy[act, 0].copy()
         y = xy[act, 1].copy()
         failed = np.zeros(n, dtype=bool)
