@@ -62,6 +62,7 @@ def estimators(sigma, k, read_noise_e):
         ("cog_threshold", "cog_threshold", {"read_noise_e": read_noise_e}),
         ("iwcog", "iwcog", {"sigma_psf": sigma}),
         ("iwcog_sqrt2", "iwcog", {"sigma_psf": sigma, "sigma_w": np.sqrt(2) * sigma}),
+        ("iwcog_plain", "iwcog", {"sigma_psf": sigma, "accelerate": False}),
         ("gauss_regression", "gauss_regression", {"filter_sigma": 1.0 if k >= 5 else 0.0}),
         ("lsq", "lsq", {"sigma_psf": sigma}),
         ("mle", "mle", {"sigma_psf": sigma, "read_noise_e": read_noise_e}),

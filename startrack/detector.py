@@ -184,8 +184,8 @@ class Detector:
         s = np.asarray(s, dtype=float)
         if s.shape != self.shape:
             raise ShapeError(f"`mean_signal_e` must have the detector shape {self.shape}, got {s.shape}")
-        if not np.all(np.isfinite(s)) or s.min(initial=0.0) < 0:
-            raise ParameterError("`mean_signal_e` must be finite and >= 0 everywhere")
+        if not np.all(np.isfinite(s)) or s.min(initial=0.0) < 0 or s.max(initial=0.0) > 1e15:
+            raise ParameterError("`mean_signal_e` must be finite, >= 0 and <= 1e15 e- everywhere")
         return s
 
     def expose(self, mean_signal_e, rng=None) -> np.ndarray:

@@ -49,6 +49,9 @@ from .table import Table
 
 log = logging.getLogger(__name__)
 
+#: largest star flux render accepts, electrons (numpy's Poisson sampler stops near 9e18)
+MAX_FLUX_E = 1e15
+
 
 def _shape(shape):
     try:
@@ -165,6 +168,11 @@ def _check_stars(stars) -> Table:
     for c in ("x", "y"):
         check_finite(f"stars['{c}']", stars[c])
     check_nonnegative("stars['flux_e']", stars["flux_e"])
+    if np.max(stars["flux_e"]) > MAX_FLUX_E:
+        raise ParameterError(
+            f"`stars['flux_e']` must be <= {MAX_FLUX_E:g} e- (the Poisson sampler's range), "
+            f"got {float(np.max(stars['flux_e'])):g}"
+        )
     return stars
 
 

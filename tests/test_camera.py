@@ -220,3 +220,16 @@ def test_distortion_fold_back_is_not_on_frame():
     ra2, dec2 = vectors_to_radec(near @ R)
     xy2, on2 = cam.project(ra2, dec2, R)
     assert on2[0] and np.allclose(xy2[0], [400.0, 300.0], atol=1e-6)
+
+
+def test_attitude_round_trip_random():
+    rng = np.random.default_rng(12)
+    for ra, dec, roll in zip(rng.uniform(0, 360, 300), rng.uniform(-89.5, 89.5, 300), rng.uniform(0, 360, 300)):
+        got = radecroll_from_matrix(attitude_matrix(ra, dec, roll))
+        assert np.allclose(got, (ra, dec, roll), atol=1e-8)
+        # a star 0.1 deg north of the boresight appears at angle `roll` counter-clockwise from image up
+        cam = Camera(shape=(101, 101), focal_length_px=1000.0)
+        xy, _ = cam.project(np.radians([ra]), np.radians([dec + 0.1]), (ra, dec, roll))
+        dx, dy = xy[0] - 50.0
+        diff = (np.degrees(np.arctan2(-dx, -dy)) - roll + 180.0) % 360.0 - 180.0
+        assert abs(diff) < 1e-3

@@ -131,3 +131,5 @@ def test_bad_inputs():
         det.expose(np.full((4, 4), -1.0))
     with pytest.raises(ParameterError, match="`mean_signal_e`"):
         det.expose(np.full((4, 4), np.nan))
+    with pytest.raises(ParameterError, match="`mean_signal_e`"):
+        det.expose(np.full((4, 4), 1e20))

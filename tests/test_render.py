@@ -228,6 +228,8 @@ def test_bad_inputs():
             render(Table(kw), psf, det)
     with pytest.raises(ParameterError, match="flux_e"):
         render(Table({"x": [1.0], "y": [2.0]}), psf, det)
+    with pytest.raises(ParameterError, match="flux_e"):
+        render(_one(5.0, 5.0, 1e20), psf, det)
     with pytest.raises(ParameterError, match="`stamp_size`"):
         render(_one(5.0, 5.0, 10.0), PixelGaussian(5.0), Detector((9, 9)))
     with pytest.raises(ParameterError, match="`stamp_size`"):

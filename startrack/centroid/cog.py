@@ -14,20 +14,7 @@ from ._batch import EstimatorBase, pixel_coords, prepare
 def cog_with_flags(rois, mask=None):
     """CoG and flag bits; see :func:`cog`. Returns ``(xy (n, 2), flags (n,))``."""
     data, good, flags = prepare(rois, mask)
-    n, k, _ = data.shape
-    c = pixel_coords(k, data.dtype)
-    # Marginal sums: one pass over the batch (vectorised, no Python loop over ROIs).
-    col = data.sum(axis=1)  # (n, k): sum over rows -> profile along x
-    row = data.sum(axis=2)  # (n, k): profile along y
-    total = col.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x = col @ c / total
-        y = row @ c / total
-    out = np.stack([x, y], axis=1)
-    nonpos = ~(total > 0)
-    flags[nonpos & ((flags & int(Flag.ALL_MASKED)) == 0)] |= int(Flag.NONPOSITIVE_SUM)
-    out[nonpos | ((flags & int(Flag.ALL_MASKED)) != 0)] = np.nan
-    return out, flags
+    return _weighted_cog(data, flags)
 
 
 def cog(rois, mask=None):

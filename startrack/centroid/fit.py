@@ -15,7 +15,7 @@ __all__ = ["ILSQF", "Lsq", "separable_fit"]
 
 import numpy as np
 
-from ..errors import ParameterError, check_finite, check_nonnegative, check_positive
+from ..errors import ParameterError, check_finite, check_positive
 from ..flags import Flag
 from ._batch import EstimatorBase, gauss_profiles, prepare, run_chunked
 from .cog import _weighted_cog
@@ -47,7 +47,7 @@ def _chol_solve(J, g, lam):
     not positive definite return NaN.
     """
     m = len(g)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # bad rows end as NaN
         s = [1.0 / np.sqrt(J[a, a]) for a in range(m)]
         A = {(a, b): J[a, b] * (s[a] * s[b]) for a in range(m) for b in range(a, m)}
         for a in range(m):

@@ -201,3 +201,21 @@ def test_results_do_not_depend_on_chunking(name, monkeypatch):
     np.testing.assert_array_equal(parts[1], whole[1])
     with pytest.raises(Exception, match="mask"):
         make(name)(rois, mask=mask[:9])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_hopeless_rois_give_flagged_nan_rows_not_errors(name):
+    # pure noise, a constant ROI, hot-pixel spikes, a huge flux: never an exception or warning;
+    # every NaN row carries a flag
+    rng = np.random.default_rng(0)
+    n = 3 if name == "ilsqf" else 60
+    cases = [
+        rng.normal(0, 10, (n, 5, 5)),
+        np.full((n, 5, 5), 7.0),
+        np.where(rng.random((n, 5, 5)) < 0.04, 1e5, 0.0) + rng.normal(0, 1, (n, 5, 5)),
+        1e9 * PixelGaussian(SIGMA).stamp(rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n), 5),
+    ]
+    for rois in cases:
+        xy, flags = estimate_with_flags(make(name), rois)
+        bad = np.isnan(xy).any(axis=1)
+        assert np.all(flags[bad] != 0)

@@ -112,3 +112,13 @@ def test_bad_settings(settings, param):
 def test_sigma_required():
     with pytest.raises(ParameterError, match="sigma_psf"):
         get_centroider("mle")
+
+
+@pytest.mark.parametrize("sigma, k, n_photons", [(2.5, 3, 1e3), (1.5, 3, 50.0), (0.3, 7, 50.0)])
+def test_hopeless_rois_fail_quietly(sigma, k, n_photons):
+    # flat or invisible spots: rows may fail (NaN + flag) but never raise or warn (warnings are errors here)
+    rois, _, _ = tracking_rois(500, n_photons, sigma, k, rng=5)
+    for bg in ("free", 0.0):
+        xy, flags = estimate_with_flags(get_centroider("mle", sigma_psf=sigma, background=bg), rois)
+        bad = np.isnan(xy).any(axis=1)
+        assert np.all(flags[bad] != 0)
