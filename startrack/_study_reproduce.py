@@ -122,6 +122,11 @@ class _Ctx:
         self.files.append(name)
 
 
+def _se(v):
+    """A standard error with two significant digits."""
+    return "nan" if not np.isfinite(v) else f"{v:.2g}"
+
+
 def _fmt(v, nd=3):
     return "nan" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
 
@@ -177,7 +182,7 @@ def _table2(ctx):
                 d = m["sigma_n_min"] - pv
                 worst[lab] = max(worst[lab], abs(d))
                 cells += [f"{pv:.3f} ({ps:.2f})",
-                          f"{m['sigma_n_min']:.4f}+-{m['sigma_n_min_se']:.4f} ({m['sigma_at_min']:.2f}) "
+                          f"{m['sigma_n_min']:.4f}+-{_se(m['sigma_n_min_se'])} ({m['sigma_at_min']:.2f}) "
                           f"[{_fmt(m['sigma_at_min_fit'], 2)}]"]
             for lab in ("mle", "lsq"):
                 m = get(lab, float(nph), roi)

@@ -137,10 +137,13 @@ class CogLut(EstimatorBase):
 
     Parameters
     ----------
-    sigma_psf : float, optional
+    sigma_psf : float or (float, float), optional
         PSF radius sigma_g in pixels (> 0) of the model LUT
         (``startrack.calibration.find_lut("cog", PixelGaussian(sigma_psf), roi)``).
-        Required unless `lut` is given.
+        A pair (sigma_x, sigma_y) for an elliptical, axis-aligned PSF: one
+        model LUT per axis (the CoG of a separable spot is separable, so the x
+        CoG is corrected with the table of sigma_x and the y CoG with that of
+        sigma_y). Required unless `lut` is given.
     roi : int, optional
         ROI size k the estimator is for. Batches with another k raise
         CalibrationError. Default: taken from `lut`, else the model LUT is
@@ -182,8 +185,9 @@ class CogLut(EstimatorBase):
         if lut is None and sigma_psf is None:
             raise ParameterError("`sigma_psf` is required (or pass a `lut`), got None")
         if sigma_psf is not None:
-            check_positive("sigma_psf", sigma_psf)
-            sigma_psf = float(sigma_psf)
+            from .fit import _sigma_setting
+
+            sigma_psf = _sigma_setting(sigma_psf)
         if lut is not None:
             if not callable(getattr(lut, "apply", None)):
                 raise ParameterError(f"`lut` must have an apply(offsets) method, got {type(lut).__name__}")
@@ -195,7 +199,8 @@ class CogLut(EstimatorBase):
                     raise ParameterError("`roi` is required with a `lut` that has no `roi` attribute")
                 lut.check_compatible("cog", roi)
         elif roi is not None:
-            check_lut_invertible(sigma_psf, roi)
+            for s in (sigma_psf if isinstance(sigma_psf, tuple) else (sigma_psf,)):
+                check_lut_invertible(s, roi)
         self.sigma_psf = sigma_psf
         self.roi = roi
         self._lut = lut
@@ -206,7 +211,10 @@ class CogLut(EstimatorBase):
             self._settings["lut"] = lut
 
     def lut_for(self, k: int):
-        """The LUT used for k x k ROIs (built from the model and cached when not given)."""
+        """The LUT used for k x k ROIs (built from the model and cached when not given).
+
+        With a pair `sigma_psf` it is a tuple (x table, y table).
+        """
         _check_roi_matches(self.roi, k, "`cog_lut`")
         if self._lut is not None:
             return self._lut
@@ -215,8 +223,13 @@ class CogLut(EstimatorBase):
             from ..calibration import find_lut
             from ..psf import PixelGaussian
 
-            check_lut_invertible(self.sigma_psf, k)
-            lut = find_lut("cog", PixelGaussian(self.sigma_psf), k)
+            if isinstance(self.sigma_psf, tuple):
+                for s in self.sigma_psf:
+                    check_lut_invertible(s, k)
+                lut = tuple(find_lut("cog", PixelGaussian(s), k) for s in self.sigma_psf)
+            else:
+                check_lut_invertible(self.sigma_psf, k)
+                lut = find_lut("cog", PixelGaussian(self.sigma_psf), k)
             self._luts[k] = lut
         return lut
 
@@ -241,6 +254,18 @@ class CogLut(EstimatorBase):
         lut = self.lut_for(k)
         if xy.shape[0] == 0:
             return xy, flags
+        if isinstance(lut, tuple):  # one model table per axis (elliptical PSF)
+            out = np.empty(xy.shape, dtype=np.float64)
+            ext = np.zeros(xy.shape[0], dtype=bool)
+            for a, t in enumerate(lut):
+                z = np.ascontiguousarray(xy[:, a], dtype=np.float64)
+                fast = self._inverse_for(t)
+                out[:, a] = fast(z) if fast is not None else t.invert(z)
+                lo, hi = t.valid_range
+                with np.errstate(invalid="ignore"):
+                    ext |= (z < lo) | (z > hi)
+            flags[ext] |= int(Flag.LUT_EXTRAPOLATED)
+            return out.astype(xy.dtype, copy=False), flags
         fast = self._inverse_for(lut)
         if fast is not None:
             out, ext = fast(xy, flag=True)

@@ -27,6 +27,32 @@ def _check_iter(name, value):
     return int(value)
 
 
+def _sigma_setting(value, name="sigma_psf"):
+    """PSF radius as a float (round PSF) or a tuple (sigma_x, sigma_y) (elliptical, axis-aligned), px.
+
+    A number must be finite and > 0 (returned as float, unchanged behaviour);
+    a pair must have length 2 with both finite and > 0. Anything else raises
+    ParameterError naming `name`.
+    """
+    if np.ndim(value) == 0:
+        check_positive(name, value)
+        return float(value)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr) & (arr > 0)):
+        raise ParameterError(
+            f"`{name}` must be a finite number > 0 or a pair (sigma_x, sigma_y) of finite numbers > 0, got {value!r}"
+        )
+    return (float(arr[0]), float(arr[1]))
+
+
+def _sigma_xy(sigma):
+    """(sigma_x, sigma_y) of a float or pair sigma setting."""
+    return (sigma, sigma) if np.ndim(sigma) == 0 else (sigma[0], sigma[1])
+
+
 def _background_setting(background):
     """'free' or a finite number (fixed background, electrons per pixel)."""
     if isinstance(background, str):
@@ -146,8 +172,10 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
         Pixels used (None: all).
     x, y, F, b : ndarray (n,)
         Starting values (offsets in px, flux in e-, background in e-/pixel).
-    sigma : float
-        PSF radius sigma_g in pixels.
+    sigma : float or (float, float)
+        PSF radius sigma_g in pixels; a pair (sigma_x, sigma_y) for an
+        elliptical (axis-aligned) PSF: the model stays separable, fx uses
+        sigma_x and fy sigma_y.
     read_noise_e : float or None
         None: ordinary least squares (unit weights; Gauss-Newton). A number
         s: maximum likelihood under the shifted-Poisson model, i.e. weights
@@ -178,6 +206,7 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
     allocated once and reused; all per-profile arrays are contiguous.
     """
     n, k, _ = data.shape
+    sigma = _sigma_setting(sigma, "sigma")
     if work_dtype is None:
         ct = np.float32 if data.dtype == np.float32 else np.float64
     else:
@@ -205,8 +234,12 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
         if na == 0:
             break
         V, R = Vbuf[:na], Rbuf[:na]
-        f, df = gauss_profiles(np.concatenate([ax, ay]), k, sigma)  # x and y profiles in one call
-        fx, fy, dfx, dfy = f[:na], f[na:], df[:na], df[na:]
+        if isinstance(sigma, tuple):  # elliptical: x profiles with sigma_x, y profiles with sigma_y
+            fx, dfx = gauss_profiles(ax, k, sigma[0])
+            fy, dfy = gauss_profiles(ay, k, sigma[1])
+        else:
+            f, df = gauss_profiles(np.concatenate([ax, ay]), k, sigma)  # x and y profiles in one call
+            fx, fy, dfx, dfy = f[:na], f[na:], df[:na], df[na:]
         M, Xt = _design(fx, dfx, fy, dfy, ct)
         Fy = (aF[:, None] * fy).astype(ct)
         fxc = fx.astype(ct)[:, None, :]
@@ -281,8 +314,9 @@ def fisher_matrix(x, y, F, b, k, *, sigma, read_noise_e, free_b=True, good=None)
     F = np.atleast_1d(np.asarray(F, dtype=np.float64))
     b = np.broadcast_to(np.asarray(b, dtype=np.float64), x.shape)
     n = x.size
-    fx, dfx = gauss_profiles(x, k, sigma)
-    fy, dfy = gauss_profiles(y, k, sigma)
+    sx, sy = _sigma_xy(_sigma_setting(sigma, "sigma"))
+    fx, dfx = gauss_profiles(x, k, sx)
+    fy, dfy = gauss_profiles(y, k, sy)
     mu = F[:, None, None] * fy[:, :, None] * fx[:, None, :] + b[:, None, None]
     w = 1.0 / np.maximum(np.maximum(mu, 0.0) + float(read_noise_e) ** 2, 1e-3)
     if good is not None:
@@ -332,8 +366,9 @@ class Lsq(EstimatorBase):
 
     Parameters
     ----------
-    sigma_psf : float
-        PSF radius sigma_g in pixels (> 0).
+    sigma_psf : float or (float, float)
+        PSF radius sigma_g in pixels (> 0), or a pair (sigma_x, sigma_y) for
+        an elliptical, axis-aligned PSF (fx with sigma_x, fy with sigma_y).
     background : "free" or float
         "free": fit a constant background b (e-/pixel); a number: b fixed to
         it. Default 0.0 (the ROIs are background-subtracted), which is the
@@ -354,9 +389,9 @@ class Lsq(EstimatorBase):
     name = "lsq"
 
     def __init__(self, *, sigma_psf, background=0.0, tol=1e-6, max_iter=30):
-        check_positive("sigma_psf", sigma_psf)
+        sigma_psf = _sigma_setting(sigma_psf)
         check_positive("tol", tol)
-        self.sigma_psf = float(sigma_psf)
+        self.sigma_psf = sigma_psf
         self.background = _background_setting(background)
         self.tol = float(tol)
         self.max_iter = _check_iter("max_iter", max_iter)
@@ -395,8 +430,9 @@ class ILSQF(EstimatorBase):
 
     Parameters
     ----------
-    sigma_psf : float
-        PSF radius sigma_g in pixels (> 0).
+    sigma_psf : float or (float, float)
+        PSF radius sigma_g in pixels (> 0), or a pair (sigma_x, sigma_y)
+        (elliptical, axis-aligned PSF).
     background : "free" or float
         Default 0.0 (fixed, the paper's model); "free" adds b to the simplex.
     xatol : float
@@ -419,9 +455,9 @@ class ILSQF(EstimatorBase):
     name = "ilsqf"
 
     def __init__(self, *, sigma_psf, background=0.0, xatol=1e-8, max_iter=10000):
-        check_positive("sigma_psf", sigma_psf)
+        sigma_psf = _sigma_setting(sigma_psf)
         check_positive("xatol", xatol)
-        self.sigma_psf = float(sigma_psf)
+        self.sigma_psf = sigma_psf
         self.background = _background_setting(background)
         self.xatol = float(xatol)
         self.max_iter = _check_iter("max_iter", max_iter)
@@ -442,7 +478,7 @@ class ILSQF(EstimatorBase):
         edges = np.arange(k + 1, dtype=np.float64) - (k // 2 + 0.5)
         from scipy.special import ndtr
 
-        sg = self.sigma_psf
+        sgx, sgy = _sigma_xy(self.sigma_psf)
         for m in range(n):  # inherently per ROI: the simplex is sequential
             if not np.isfinite(xy0[m]).all() or not F0[m] > 0:
                 res["failed"][m] = True
@@ -453,8 +489,8 @@ class ILSQF(EstimatorBase):
             bb = b0 / scale
 
             def cost(p, d=d, gm=gm, bb=bb):
-                fx = np.diff(ndtr((edges - p[0]) / sg))
-                fy = np.diff(ndtr((edges - p[1]) / sg))
+                fx = np.diff(ndtr((edges - p[0]) / sgx))
+                fy = np.diff(ndtr((edges - p[1]) / sgy))
                 r = d - p[2] * np.outer(fy, fx) - (p[3] if free_b else bb)
                 return float((r[gm] ** 2).sum())
 

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..errors import check_nonnegative, check_positive
 from ._batch import EstimatorBase, prepare, run_chunked
-from .fit import _background_setting, _check_iter, _finish_fit, _start, fisher_matrix, separable_fit
+from .fit import _background_setting, _check_iter, _finish_fit, _sigma_setting, _start, fisher_matrix, separable_fit
 
 
 class Mle(EstimatorBase):
@@ -54,8 +54,11 @@ class Mle(EstimatorBase):
 
     Parameters
     ----------
-    sigma_psf : float
-        PSF radius sigma_g in pixels (> 0) of the pixel-integrated Gaussian.
+    sigma_psf : float or (float, float)
+        PSF radius sigma_g in pixels (> 0) of the pixel-integrated Gaussian,
+        or a pair (sigma_x, sigma_y) for an elliptical, axis-aligned one
+        (mu_ij = F f(x_i, x0; sigma_x) f(y_j, y0; sigma_y) + b: still
+        separable, same cost).
     read_noise_e : float
         Gaussian pixel noise s_eta in electrons (>= 0). Default 10 e- (the paper's).
         It must include any other signal-independent pixel noise.
@@ -99,10 +102,10 @@ class Mle(EstimatorBase):
     name = "mle"
 
     def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30):
-        check_positive("sigma_psf", sigma_psf)
+        sigma_psf = _sigma_setting(sigma_psf)
         check_nonnegative("read_noise_e", read_noise_e)
         check_positive("tol", tol)
-        self.sigma_psf = float(sigma_psf)
+        self.sigma_psf = sigma_psf
         self.read_noise_e = float(read_noise_e)
         self.background = _background_setting(background)
         self.tol = float(tol)
