@@ -25,11 +25,26 @@ BY-SA 3.0 IGO"):
    in electrons through a gain estimated from the background as level /
    noise^2, i.e. assuming a shot-noise-limited sky), RMS over the stars.
 
+Variants: "(sx, sy)" gives the estimator the fitted pair (sigma_x, sigma_y)
+(elliptical, axis-aligned pixel-integrated Gaussian: mle, lsq, cog_lut with one
+table per axis); "+ blind LUT" corrects the estimator's raw offsets with
+:func:`startrack.calibration.blind_lut` made from the clean SNR >= 10
+detections of the OTHER three frames (no truth, no catalogue: it assumes only
+uniform sub-pixel phases), so no frame is corrected with its own stars.
+
+``--analyse`` adds the residual-floor analysis (notes/issue8.md, "Elliptical
+PSF and the residual floor"): the zenith from the nominal altitudes and the
+differential refraction R = r0 tan z; the correlation of neighbouring stars'
+residuals against a white-noise null passed through the same fit; the
+pixel-phase term a sin(2 pi phase) fitted on three frames and tested on the
+fourth; the uniformity of measured sub-pixel phases; lens models with one lens
+for the four frames and a free principal point; BSC5 rounding.
+
 Run::
 
-    OPENBLAS_NUM_THREADS=1 python scripts/real_residuals.py [--out notes/real_residuals.json]
+    OPENBLAS_NUM_THREADS=1 python scripts/real_residuals.py [--analyse] [--out notes/real_residuals.json]
 
-It prints a Markdown table. Takes about half a minute on this machine.
+It prints a Markdown table (and the analysis). Takes 4-10 s on this machine.
 """
 
 from __future__ import annotations
@@ -51,7 +66,7 @@ FRAMES = [
     "tetra3_2019-07-29T204726_Alt60_Azi135_Try1.tiff",
 ]
 
-#: (label, estimator, roi)
+#: (label, estimator, roi[, "pair"]): "pair" gives the estimator the fitted (sigma_x, sigma_y) (elliptical PSF)
 ESTIMATORS = [
     ("cog 3x3", "cog", 3),
     ("cog 5x5", "cog", 5),
@@ -63,6 +78,13 @@ ESTIMATORS = [
     ("mle 5x5", "mle", 5),
     ("mle 7x7", "mle", 7),
     ("cog_threshold 5x5", "cog_threshold", 5),
+    ("cog_lut 3x3 (sx, sy)", "cog_lut", 3, "pair"),
+    ("lsq 5x5 (sx, sy)", "lsq", 5, "pair"),
+    ("lsq 5x5", "lsq", 5),
+    ("mle 5x5 (sx, sy)", "mle", 5, "pair"),
+    ("mle 7x7 (sx, sy)", "mle", 7, "pair"),
+    ("cog 3x3 + blind LUT", "cog", 3, "blind"),
+    ("mle 5x5 (sx, sy) + blind LUT", "mle", 5, "pair", "blind"),
 ]
 
 
@@ -71,8 +93,28 @@ def _real_dir():
     return Path(env) if env else REPO.parent / "shared" / "data" / "real"
 
 
+def _raw_offsets(table, exclude, snr_min=10.0):
+    """Raw estimator offsets (x - roi_x, y - roi_y) of the clean detections with SNR >= `snr_min`, (n, 2)."""
+    off = np.column_stack([np.asarray(table["x"]) - table["roi_x"], np.asarray(table["y"]) - table["roi_y"]])
+    ok = ((np.asarray(table["flags"]) & exclude) == 0) & (np.asarray(table["snr"]) >= snr_min)
+    ok &= np.isfinite(off).all(axis=1) & (np.abs(off) < 1.0).all(axis=1)
+    return off[ok]
+
+
+def _apply_lut(table, lut):
+    """A copy of a star table with (x, y) corrected by `lut` (applied to the offsets from the ROI centre pixel)."""
+    off = np.column_stack([np.asarray(table["x"]) - table["roi_x"], np.asarray(table["y"]) - table["roi_y"]])
+    cor = lut.apply(off)
+    out = table.copy()
+    out["x"] = table["roi_x"] + cor[:, 0]
+    out["y"] = table["roi_y"] + cor[:, 1]
+    return out
+
+
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
     import cv2
+
+    from startrack.calibration import blind_lut
 
     from startrack import attitude as A
     from startrack.flags import BAD, Flag
@@ -102,26 +144,51 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
         # gain from the background, assumed shot-noise limited: g = level / noise^2 (e- per stored unit);
         # a black-level offset in `level` makes g too large and the bound below optimistic
         gain = float(st.meta["background_adu"]) / noise**2
+        tables = {}
+        for label, est, roi, *mode in estimators:
+            sig = (float(sx), float(sy)) if "pair" in mode else sigma
+            tables[label] = process_frame(rf.data, estimator=est, roi=roi, sigma_psf=sig, background="local",
+                                          saturation=rf.saturation, gain_e_per_adu=gain)
+        per_frame.append({"name": name, "sigma_x": sx, "sigma_y": sy, "ref": ref, "tables": tables, "shape": rf.data.shape,
+                          "stars": stars_ref, "idrow": idrow, "sigma": sigma, "noise_adu": noise, "gain": gain,
+                          "flux_by_id": flux})
+    # "blind" variants: the estimator's raw offsets corrected by a blind LUT (calibration.blind_lut: no truth, no
+    # catalogue, uniform sub-pixel phases assumed) made from the detections of the OTHER three frames
+    blind_info = {}
+    for label, est, roi, *mode in estimators:
+        if "blind" not in mode:
+            continue
+        for i, fr in enumerate(per_frame):
+            others = [_raw_offsets(f["tables"][label], exclude) for j, f in enumerate(per_frame) if j != i]
+            lut = blind_lut(np.concatenate(others), estimator=est, roi=roi, min_samples=50, bootstrap=0)
+            fr["tables"][label] = _apply_lut(fr["tables"][label], lut)
+            blind_info.setdefault(label, []).append({"n_samples": int(2 * sum(len(o) for o in others)),
+                                                     "n_nodes": int(len(lut.true))})
+    for fr in per_frame:
+        ref, stars_ref = fr["ref"], fr["stars"]
         kept = {}
-        for label, est, roi in estimators:
-            st = process_frame(rf.data, estimator=est, roi=roi, sigma_psf=sigma, background="local",
-                               saturation=rf.saturation, gain_e_per_adu=gain)
+        for label, *_ in estimators:
+            st = fr["tables"][label]
             xy = np.column_stack([st["x"], st["y"]])
             mask = (np.asarray(st["flags"]) & exclude) == 0
-            res = A.track(xy, rf.data.shape, ref.rotation, focal_length_px=ref.focal_length_px, k1=ref.k1,
+            res = A.track(xy, fr["shape"], ref.rotation, focal_length_px=ref.focal_length_px, k1=ref.k1,
                           stars=stars_ref, fit_mask=mask, match_radius_px=2.0)
             m = res.matches
             ok = m["inlier"] & mask[m["det_index"]]
             kept[label] = {int(c): (float(x), float(y)) for c, x, y in zip(m["cat_id"][ok], m["x"][ok], m["y"][ok])}
         common = sorted(set.intersection(*(set(v) for v in kept.values())))
-        log(f"{name}: sigma_psf {sx:.3f} x {sy:.3f} (used {sigma:.3f}), reference {ref.n_matches} matches, "
-            f"{len(common)} stars common to all estimators, gain ~{gain:.3f} e-/unit")
-        per_frame.append({"name": name, "sigma_x": sx, "sigma_y": sy, "common": common, "kept": kept, "ref": ref,
-                          "stars": stars_ref, "idrow": idrow, "sigma": sigma, "noise_adu": noise, "gain": gain,
-                          "flux": np.array([flux.get(c, np.nan) for c in common])})
+        log(f"{fr['name']}: sigma_psf {fr['sigma_x']:.3f} x {fr['sigma_y']:.3f} (used {fr['sigma']:.3f}), reference "
+            f"{ref.n_matches} matches, {len(common)} stars common to all estimators, gain ~{fr['gain']:.3f} e-/unit")
+        fr.update(common=common, kept=kept, flux=np.array([fr["flux_by_id"].get(c, np.nan) for c in common]))
+        # catalogue-free check of a pixel-phase bias: the measured sub-pixel phases of bright clean detections
+        # should be uniform, <cos 2 pi phi> = 0 +- 1/sqrt(2n); a pull towards pixel centres makes it positive
+        fr["phases"] = {label: _raw_offsets(fr["tables"][label], exclude, snr_min=20.0) for label in fr["tables"]}
+        del fr["tables"]
     rows = []
-    for label, _, _ in estimators:
+    fits = {}
+    for label, *_ in estimators:
         res_all, ang_all, n_par = [], [], 0
+        fits[label] = []
         for fr in per_frame:
             ids = fr["common"]
             xy = np.array([fr["kept"][label][c] for c in ids])
@@ -130,6 +197,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             R, lens, _, res = A.fit_camera(xy, vec, ref.rotation, ref.lens, fit_focal=True, fit_distortion=True,
                                            clip=np.inf)
             res_all.append(res)
+            fits[label].append({"xy": xy, "vec": vec, "R": R, "lens": lens, "res": res})
             v_det = lens.unproject(xy)
             ang_all.append(A._starid.separation(v_det, vec @ R.T) / A.ARCSEC)
             n_par += 5
@@ -150,9 +218,263 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     rows.append({"estimator": "CRLB (noise floor)", "n_stars": int(len(cr)), "rms_x_px": float(np.sqrt(np.mean(cr**2))),
                  "rms_y_px": float(np.sqrt(np.mean(cr**2))), "rms_x_px_dof": float("nan"),
                  "rms_y_px_dof": float("nan"), "rms_arcsec": float("nan")})
-    info = {"frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
+    info = {"blind_luts": blind_info, "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
                         "n_common": len(f["common"]), "common_hr": f["common"]} for f in per_frame]}
-    return rows, info
+    return rows, info, {"fits": fits, "frames": per_frame}
+
+
+ARCSEC = np.pi / 180 / 3600
+NOMINAL_ALT_DEG = [40.0, 60.0, 60.0, 60.0]  # from the file names
+NOMINAL_AZ_DEG = [-45.0, -45.0, 45.0, 135.0]
+
+
+def _zenith(per_frame):
+    """The zenith (ICRS unit vector) that puts the four boresights at their nominal altitudes (least squares).
+
+    Returns the zenith, the latitude and local sidereal time it implies (deg, h), and the boresights'
+    azimuths (deg, from north through east) for comparison with the names.
+    """
+    from scipy.optimize import least_squares
+
+    B = np.array([f["ref"].rotation.T @ np.array([0.0, 0.0, 1.0]) for f in per_frame])
+
+    def zen(p):
+        return np.array([np.cos(p[0]) * np.cos(p[1]), np.cos(p[0]) * np.sin(p[1]), np.sin(p[0])])
+
+    def fun(p):
+        return np.degrees(np.arcsin(np.clip(B @ zen(p), -1, 1))) - np.array(NOMINAL_ALT_DEG)
+
+    best = min((least_squares(fun, [la, ls]) for la in np.radians([10, 30, 50, 70])
+                for ls in np.radians(np.arange(0, 360, 30))), key=lambda r: r.cost)
+    Z = zen(best.x)
+    north = np.array([0.0, 0.0, 1.0]) - Z[2] * Z
+    north /= np.linalg.norm(north)
+    east = np.cross(north, Z)
+    h = B - (B @ Z)[:, None] * Z
+    az = np.degrees(np.arctan2(h @ east, h @ north))
+    return Z, float(np.degrees(best.x[0])), float(np.degrees(best.x[1]) % 360 / 15), az, fun(best.x)
+
+
+def _refract(v, zenith, r0_arcsec):
+    """Apparent directions: each star lifted towards the zenith by R = r0 tan z (plane-parallel refraction)."""
+    c = v @ zenith
+    t = zenith[None, :] - c[:, None] * v
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    r = r0_arcsec * ARCSEC * np.tan(np.arccos(np.clip(c, -1, 1)))
+    return v * np.cos(r)[:, None] + t * np.sin(r)[:, None]
+
+
+def _phase_terms(fit_list, axis):
+    """Design (n, 2) sin, cos(2 pi phase) of the PREDICTED position along `axis`, and the residuals, per frame."""
+    out = []
+    for ft in fit_list:
+        pred = ft["xy"] - ft["res"]
+        ph = 2 * np.pi * (pred[:, axis] - np.round(pred[:, axis]))
+        out.append((np.column_stack([np.sin(ph), np.cos(ph)]), ft["res"][:, axis]))
+    return out
+
+
+def _neighbour_correlation(res_list, xy_list, bins):
+    """C(d) = mean over star pairs in a separation bin of r_i . r_j, over the mean |r|^2 (same frame only)."""
+    num = np.zeros(len(bins) - 1)
+    cnt = np.zeros(len(bins) - 1)
+    den = np.mean(np.concatenate([np.sum(r**2, axis=1) for r in res_list]))
+    for r, xy in zip(res_list, xy_list):
+        iu = np.triu_indices(len(r), 1)
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=2)[iu]
+        k = np.digitize(d, bins) - 1
+        ok = (k >= 0) & (k < len(num))
+        np.add.at(num, k[ok], (r @ r.T)[iu][ok])
+        np.add.at(cnt, k[ok], 1)
+    return num / np.maximum(cnt, 1) / den, cnt
+
+
+def _camera_fit(fit_list, *, shared_lens=False, principal_point=False, vec_fn=None):
+    """Attitude per frame plus a lens fitted to all frames together or per frame; returns (residuals, n_params, lens).
+
+    Lens: pinhole + OpenCV k1 (``attitude.Lens``); `shared_lens`: one focal length and k1 for the four frames (one
+    camera, one night); `principal_point`: a free (cx, cy) common to the frames (else the image centre).
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    nf = len(fit_list)
+    lens0 = fit_list[0]["lens"]
+    n_lens = 2 if shared_lens else 2 * nf
+
+    def unpack(p):
+        rv = p[:3 * nf].reshape(nf, 3)
+        lp = p[3 * nf:3 * nf + n_lens].reshape(-1, 2)
+        lp = np.repeat(lp, nf, axis=0) if shared_lens else lp
+        cxy = p[3 * nf + n_lens:] if principal_point else (lens0.cx, lens0.cy)
+        return rv, lp, cxy
+
+    def resid(p):
+        rv, lp, cxy = unpack(p)
+        out = []
+        for j, ft in enumerate(fit_list):
+            R = Rotation.from_rotvec(rv[j]).as_matrix() @ ft["R"]
+            lens = ft["lens"].replace(focal_length_px=lens0.focal_length_px * (1 + lp[j, 0]), k1=float(lp[j, 1]),
+                                      cx=float(cxy[0]), cy=float(cxy[1]))
+            v = ft["vec"] if vec_fn is None else vec_fn(ft["vec"])
+            out.append(lens.project(v @ R.T) - ft["xy"])
+        return np.concatenate(out)
+
+    k1 = [ft["lens"].k1 for ft in fit_list]
+    lp0 = [[0.0, float(np.mean(k1))]] if shared_lens else [[ft["lens"].focal_length_px / lens0.focal_length_px - 1, k]
+                                                           for ft, k in zip(fit_list, k1)]
+    p0 = np.concatenate([np.zeros(3 * nf), np.ravel(lp0)] + ([np.array([lens0.cx, lens0.cy])] if principal_point else []))
+    sol = least_squares(lambda p: resid(p).ravel(), p0, method="lm", x_scale="jac")
+    return resid(sol.x), len(p0), unpack(sol.x)
+
+
+def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_threshold 5x5", "gauss_regression 5x5",
+                                     "cog_lut 3x3 (sx, sy)", "cog 3x3"), *, n_null=100, rng=0, log=print):
+    """What limits the residuals: field terms (refraction, smooth patterns), white per-star errors, pixel phase.
+
+    Prints (and returns as a dict) the numbers quoted in notes/issue8.md, section "Elliptical PSF and the
+    residual floor". Each test uses the same 65 common stars and the per-frame attitude + f + k1 fit.
+    """
+    from startrack import attitude as A
+    from startrack.catalog import read_bsc5
+
+    out = {}
+    rng = np.random.default_rng(rng)
+    # 1. the zenith from the nominal altitudes, and differential refraction R = r0 tan z
+    Z, lat, lst, az, alt_res = _zenith(per_frame)
+    zb = [float(np.degrees(np.arccos(f["ref"].rotation.T[:, 2] @ Z))) for f in per_frame]
+    log(f"zenith fit: latitude {lat:.1f} deg, LST {lst:.2f} h; boresight altitude residuals {np.round(alt_res, 1)} deg, "
+        f"azimuths {np.round(az, 1)} (names {NOMINAL_AZ_DEG}); zenith distances {np.round(zb, 1)} deg")
+    out["zenith"] = {"latitude_deg": lat, "lst_h": lst, "azimuth_deg": az.tolist(), "zenith_distance_deg": zb}
+    # size of the refraction pattern left by the fit (model positions refitted without refraction)
+    pat = []
+    for f, ft in zip(per_frame, fits[labels[0]]):
+        xy_model = ft["lens"].project(_refract(ft["vec"], Z, 57.0) @ ft["R"].T)
+        _, _, _, r = A.fit_camera(xy_model, ft["vec"], ft["R"], ft["lens"], clip=np.inf)
+        pat.append(np.sqrt(np.mean(r**2, axis=0)))
+    log("refraction (r0 = 57\"): pattern left after the attitude + f + k1 fit, RMS x/y px per frame: "
+        + ", ".join(f"{a:.4f}/{b:.4f}" for a, b in pat))
+    out["refraction_pattern_px"] = [p.tolist() for p in pat]
+    scan = {}
+    for lab in labels:
+        row = []
+        for r0 in (0.0, 30.0, 57.0, 90.0):
+            res = np.concatenate([A.fit_camera(ft["xy"], _refract(ft["vec"], Z, r0), ft["R"], ft["lens"], clip=np.inf)[3]
+                                  for ft in fits[lab]])
+            row.append(np.sqrt(np.mean(res**2, axis=0)).tolist())
+        scan[lab] = row
+        log(f"  {lab}: RMS x/y with r0 = 0, 30, 57, 90\": " + ", ".join(f"{a:.4f}/{b:.4f}" for a, b in row))
+    out["refraction_scan"] = scan
+    # 2. spatial correlation of neighbours' residuals vs a white-noise null through the same fit
+    bins = np.array([0, 100, 200, 350, 600, 1300])
+    lab = labels[0]
+    F = fits[lab]
+    c_obs, cnt = _neighbour_correlation([ft["res"] for ft in F], [ft["xy"] for ft in F], bins)
+    rms = np.sqrt(np.mean(np.concatenate([ft["res"] for ft in F]) ** 2, axis=0))
+    null = []
+    for _ in range(n_null):
+        rs = []
+        for ft in F:
+            sim = ft["xy"] - ft["res"] + rng.normal(0, 1, ft["xy"].shape) * rms
+            rs.append(A.fit_camera(sim, ft["vec"], ft["R"], ft["lens"], clip=np.inf)[3])
+        null.append(_neighbour_correlation(rs, [ft["xy"] for ft in F], bins)[0])
+    null = np.array(null)
+    z = (c_obs - null.mean(axis=0)) / null.std(axis=0)
+    log(f"neighbour correlation ({lab}), separation bins {bins.tolist()} px, pairs {cnt.astype(int).tolist()}:\n"
+        f"  observed {np.round(c_obs, 3).tolist()}\n  white null {np.round(null.mean(0), 3).tolist()} "
+        f"+- {np.round(null.std(0), 3).tolist()}  (z {np.round(z, 1).tolist()})")
+    out["neighbour_correlation"] = {"bins_px": bins.tolist(), "pairs": cnt.tolist(), "observed": c_obs.tolist(),
+                                    "null_mean": null.mean(0).tolist(), "null_sd": null.std(0).tolist()}
+    # 3. pixel phase: residual = a sin(2 pi phase) + b cos(2 pi phase), fitted on 3 frames, tested on the 4th
+    out["pixel_phase"] = {}
+    for lab in labels + tuple(k for k in fits if k.endswith("blind LUT")):
+        amp, before, after = [], np.zeros(2), np.zeros(2)
+        for axis in (0, 1):
+            terms = _phase_terms(fits[lab], axis)
+            for hold in range(len(terms)):
+                X = np.concatenate([t[0] for j, t in enumerate(terms) if j != hold])
+                y = np.concatenate([t[1] for j, t in enumerate(terms) if j != hold])
+                coef = np.linalg.lstsq(X, y, rcond=None)[0]
+                amp.append(float(coef[0]))
+                before[axis] += np.sum(terms[hold][1] ** 2)
+                after[axis] += np.sum((terms[hold][1] - terms[hold][0] @ coef) ** 2)
+        n = sum(len(ft["res"]) for ft in fits[lab])
+        b, a = np.sqrt(before / n), np.sqrt(after / n)
+        amp = np.array(amp).reshape(2, -1)
+        log(f"pixel phase {lab}: sin amplitude x {amp[0].mean():.3f} y {amp[1].mean():.3f} px (4 folds); "
+            f"held-out RMS {b[0]:.4f}/{b[1]:.4f} -> {a[0]:.4f}/{a[1]:.4f}")
+        out["pixel_phase"][lab] = {"amp_x": amp[0].tolist(), "amp_y": amp[1].tolist(), "rms_before": b.tolist(),
+                                   "rms_after": a.tolist()}
+    out["phase_uniformity"] = {}
+    for lab in per_frame[0]["phases"]:
+        ph = np.concatenate([f["phases"][lab] for f in per_frame])
+        c = np.mean(np.cos(2 * np.pi * ph), axis=0)
+        out["phase_uniformity"][lab] = {"n": int(len(ph)), "mean_cos": c.tolist(), "sd": float(1 / np.sqrt(2 * len(ph)))}
+        if lab in labels or lab.endswith("blind LUT"):
+            log(f"measured phases, {lab}: n {len(ph)} (SNR >= 20), <cos 2 pi phi> x {c[0]:.3f} y {c[1]:.3f} "
+                f"(uniform: 0 +- {1 / np.sqrt(2 * len(ph)):.3f})")
+    # 4. lens model: one lens for the four frames, with and without a free principal point
+    out["lens_models"] = {}
+    for lab in labels[:4] + tuple(k for k in fits if k.endswith("blind LUT")):
+        rows = []
+        for name, kw in (("per-frame f, k1", {}), ("shared f, k1", {"shared_lens": True}),
+                         ("per-frame f, k1 + principal point", {"principal_point": True}),
+                         ("shared f, k1 + principal point", {"shared_lens": True, "principal_point": True})):
+            r, m, (_, lp, cxy) = _camera_fit(fits[lab], **kw)
+            n = len(r)
+            rms = np.sqrt(np.mean(r**2, axis=0))
+            dof = np.sqrt(2 * n / (2 * n - m))
+            rows.append({"model": name, "n_params": m, "rms": rms.tolist(), "rms_dof": (rms * dof).tolist(),
+                         "cx": float(cxy[0]), "cy": float(cxy[1]), "rss": float(np.sum(r**2))})
+        out["lens_models"][lab] = rows
+        log(f"lens models, {lab}: " + "; ".join(f"{q['model']} ({q['n_params']} par) {q['rms'][0]:.4f}/{q['rms'][1]:.4f}"
+                                                f" dof-corr {q['rms_dof'][0]:.4f}/{q['rms_dof'][1]:.4f}"
+                                                for q in rows)
+            + f"; principal point ({rows[-1]['cx']:.1f}, {rows[-1]['cy']:.1f}) vs centre (511.5, 383.5)")
+    # 5. catalogue rounding (ASCII BSC5: RA to 0.1 s, Dec to 1"), checked on the binary, RMS per axis
+    cat = read_bsc5()
+    row = {int(h): i for i, h in enumerate(np.asarray(cat["id"]))}
+    dec = np.asarray(cat["dec"])[[row[c] for f in per_frame for c in f["common"]]]
+    ra_s = np.degrees(np.asarray(cat["ra"])) / 15 * 3600
+    on_grid = float(np.max(np.abs(ra_s / 0.1 - np.round(ra_s / 0.1))))
+    rq = (float(np.sqrt(np.mean((1.5 * np.cos(dec)) ** 2) / 12)), float(1 / np.sqrt(12)))
+    log(f"BSC5 rounding: RA on a 0.1 s grid (max deviation {on_grid:.1e} of a step); RMS rounding error RA cos Dec "
+        f"{rq[0]:.2f}\", Dec {rq[1]:.2f}\" = {rq[0] / 40.3:.4f}, {rq[1] / 40.3:.4f} px")
+    out["bsc_rounding_arcsec"] = rq
+    return out
+
+
+def crosstalk_bias(cases=((0.55, 0.0), (0.45, 0.05), (0.40, 0.08), (0.35, 0.10), (0.30, 0.12)), *, log=print):
+    """Simulation: the pixel-phase bias left by a blur applied AFTER pixel sampling (e.g. crosstalk).
+
+    A pixel-integrated Gaussian of width `s` (x offsets uniform over a pixel, y centred) is convolved in the
+    pixel domain with [c, 1 - 2c, c] per axis; its width is measured as on the frames
+    (:func:`startrack.psf_fit.fit_star`, 9x9 stamp), the estimators are given that width, and the
+    amplitude a of their error a sin(2 pi x0) is fitted (negative: pulled towards pixel centres).
+    """
+    from scipy.ndimage import convolve1d
+
+    from startrack.centroid import get_centroider
+    from startrack.psf import PixelGaussian
+    from startrack.psf_fit import fit_star
+
+    x0 = np.linspace(-0.5, 0.5, 41)
+    out = []
+    for s_true, c in cases:
+        st = 1e5 * PixelGaussian(s_true).stamp(x0, np.zeros_like(x0), 11)
+        ker = np.array([c, 1 - 2 * c, c])
+        st = convolve1d(convolve1d(st, ker, axis=1, mode="constant"), ker, axis=2, mode="constant")[:, 1:-1, 1:-1]
+        s_fit = float(np.nanmedian([fit_star(a)[3] for a in st]))
+        amps = {}
+        for name, kw, k in (("mle 5x5", {"sigma_psf": s_fit, "read_noise_e": 10.0}, 5),
+                            ("cog_lut 3x3", {"sigma_psf": max(s_fit, 0.43), "roi": 3}, 3), ("cog 3x3", {}, 3)):
+            sl = slice(4 - k // 2, 4 + k // 2 + 1)
+            err = get_centroider(name.split()[0], **kw)(st[:, sl, sl])[:, 0] - x0
+            amps[name] = float(np.linalg.lstsq(np.sin(2 * np.pi * x0)[:, None], err, rcond=None)[0][0])
+        out.append({"sigma_true": s_true, "crosstalk": c, "sigma_fit": s_fit, **amps})
+        log(f"crosstalk sim: sigma {s_true:.2f}, c {c:.2f} -> fitted sigma {s_fit:.3f}; sin amplitude "
+            + ", ".join(f"{k} {v:.3f}" for k, v in amps.items()))
+    return out
 
 
 def table_markdown(rows) -> str:
@@ -171,14 +493,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--real-dir", default=None, help="folder of the frames (default ../shared/data/real)")
     ap.add_argument("--out", default=None, help="also write the rows as JSON here")
+    ap.add_argument("--analyse", action="store_true",
+                    help="also run the residual-floor analysis (refraction, neighbour correlation, pixel phase)")
     args = ap.parse_args(argv)
     real_dir = Path(args.real_dir) if args.real_dir else _real_dir()
     if not (real_dir / FRAMES[0]).exists():
         print(f"frames not found in {real_dir}", file=sys.stderr)
         return 2
-    rows, info = run(real_dir)
+    rows, info, detail = run(real_dir)
     print()
     print(table_markdown(rows))
+    if args.analyse:
+        print()
+        info["analysis"] = analyse(detail["frames"], detail["fits"])
+        info["analysis"]["crosstalk_sim"] = crosstalk_bias()
     if args.out:
         Path(args.out).write_text(json.dumps({"rows": rows, **info}, indent=1) + "\n")
     return 0

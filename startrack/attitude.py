@@ -1202,7 +1202,8 @@ def solve_stars(stars: Table, shape, fov_deg: float, *, max_stars: int = 200, fi
 
 
 def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_psf=None, threshold: float = 5.0,
-                background: str = "local", epoch=None, saturation=None, process_kw=None, **kwargs):
+                background: str = "local", epoch=None, saturation=None, process_kw=None, elliptical_psf: bool = False,
+                **kwargs):
     """Detect, centroid and solve a frame: :func:`startrack.pipeline.process_frame` then :func:`solve_stars`.
 
     Parameters
@@ -1213,7 +1214,11 @@ def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_p
         Nominal horizontal field of view, degrees.
     estimator, roi, sigma_psf, threshold, background :
         Passed to ``process_frame``. ``sigma_psf="auto"`` estimates it from
-        the frame (:func:`startrack.psf_fit.estimate_sigma`).
+        the frame (:func:`startrack.psf_fit.estimate_sigma`): the geometric
+        mean of sigma_x and sigma_y, or with `elliptical_psf` the pair
+        (sigma_x, sigma_y), which the estimators with an elliptical model
+        use (``mle``, ``lsq``, ``cog_lut``; the others get the mean). A pair
+        may also be given directly.
     epoch : float, optional
         Frame epoch for proper motion, decimal years.
     saturation : float, optional
@@ -1241,7 +1246,7 @@ def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_p
         from .psf_fit import estimate_sigma
 
         sx, sy, _ = estimate_sigma(frame, saturation=saturation)
-        sigma_psf = float(np.sqrt(sx * sy))
+        sigma_psf = (float(sx), float(sy)) if elliptical_psf else float(np.sqrt(sx * sy))
     if saturation is not None:
         pk.setdefault("saturation", saturation)
     if sigma_psf is not None:

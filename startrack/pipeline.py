@@ -88,6 +88,8 @@ def _settings_key(name, settings):
         v = settings[k]
         if isinstance(v, (int, float, str, bool, type(None))):
             parts.append((k, v))
+        elif isinstance(v, tuple) and all(isinstance(e, (int, float)) for e in v):  # e.g. (sigma_x, sigma_y)
+            parts.append((k, v))
         else:
             parts.append((k, ("id", id(v))))
     return (name, tuple(parts))
@@ -115,6 +117,8 @@ def _make_estimator(estimator, *, sigma_psf, roi, read_noise_e, lut, extra):
         params = {}
     takes_rois_first = bool(params) and next(iter(params)) == "rois"
     settings = {}
+    if isinstance(sigma_psf, tuple) and not getattr(factory, "accepts_sigma_pair", False):
+        sigma_psf = _round_sigma(sigma_psf)  # estimators without an elliptical model get the geometric mean
     if not takes_rois_first:
         offered = {"sigma_psf": sigma_psf, "roi": roi, "read_noise_e": read_noise_e}
         if lut is not None:
@@ -154,8 +158,26 @@ def _resolve_lut(lut, sigma_psf=None):
     return loader(lut, sigma_psf=sigma_psf) if takes_sigma and sigma_psf is not None else loader(lut)
 
 
-def _resolve_sigma(sigma_psf, frame, saturation=None):
-    """sigma_psf as a float (or None), fitting it on the frame for "auto" (``psf_fit.estimate_sigma``)."""
+def _sigma_setting(value):
+    """sigma_psf as a float or a validated (sigma_x, sigma_y) tuple (ParameterError naming `sigma_psf`)."""
+    from .centroid.fit import _sigma_setting as setting
+
+    return setting(value, "sigma_psf")
+
+
+def _round_sigma(sigma):
+    """A float sigma: the geometric mean sqrt(sigma_x sigma_y) of a pair, a float as it is (None stays None)."""
+    if isinstance(sigma, tuple):
+        return float(np.sqrt(sigma[0] * sigma[1]))
+    return sigma
+
+
+def _resolve_sigma(sigma_psf, frame, saturation=None, elliptical=False):
+    """sigma_psf as a float, a pair (sigma_x, sigma_y), or None, fitting it on the frame for "auto".
+
+    "auto" (``psf_fit.estimate_sigma``) gives the geometric mean of the fitted
+    sigma_x and sigma_y, or with `elliptical` the pair itself.
+    """
     if isinstance(sigma_psf, str):
         if sigma_psf != "auto":
             raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
@@ -168,10 +190,11 @@ def _resolve_sigma(sigma_psf, frame, saturation=None):
         if not np.isfinite(s) or s <= 0:
             raise ParameterError(f"`sigma_psf`='auto' could not estimate the PSF width from this frame (got {s!r})")
         keep = {k: info[k] for k in ("n_fit", "n_candidates", "spread_x", "spread_y", "elongation") if k in info}
+        if elliptical:
+            s = _sigma_setting((sx, sy))
         return s, {"sigma_x": float(sx), "sigma_y": float(sy), **keep}
     if sigma_psf is not None:
-        check_positive("sigma_psf", sigma_psf)
-        return float(sigma_psf), None
+        return _sigma_setting(sigma_psf), None
     return None, None
 
 
@@ -385,6 +408,7 @@ def process_frame(
     match_radius: float = 2.0,
     hot_fraction: float = 0.05,
     background_options=None,
+    elliptical_psf: bool = False,
 ) -> Table:
     """Find, centroid and measure every star of a frame.
 
@@ -401,12 +425,16 @@ def process_frame(
         (CoG with full systematic-error correction, paper Eq. 28).
     roi : int
         ROI side k, odd >= 3 (default 3).
-    sigma_psf : float or "auto", optional
+    sigma_psf : float, (float, float) or "auto", optional
         PSF radius sigma_g, pixels, for the estimators that need it and for
         the total-flux estimate; ``"auto"`` fits it on the frame's bright
         isolated stars (:func:`startrack.psf_fit.estimate_sigma`; the
-        geometric mean of its sigma_x and sigma_y; ``meta["sigma_psf_fit"]``
-        has the details).
+        geometric mean of its sigma_x and sigma_y, or the pair with
+        `elliptical_psf`; ``meta["sigma_psf_fit"]`` has the details). A pair
+        (sigma_x, sigma_y) describes an elliptical, axis-aligned PSF: it goes
+        to the estimators that model one (``mle``, ``lsq``, ``ilsqf``,
+        ``cog_lut``: class attribute ``accepts_sigma_pair``); the others, and
+        the flux estimate, get the geometric mean.
     read_noise_e : float, optional
         Pixel noise for the estimators that model it (e.g. ``mle``), e- RMS.
         Default: the measured background noise (read noise and background
@@ -453,6 +481,9 @@ def process_frame(
         See :func:`startrack.detect.hot_pixel_flags`.
     background_options : dict, optional
         Passed to the background function (e.g. ``{"block_size": 32}``).
+    elliptical_psf : bool
+        With ``sigma_psf="auto"``: keep the fitted (sigma_x, sigma_y) pair
+        instead of its geometric mean (default False).
 
     Returns
     -------
@@ -574,7 +605,7 @@ def process_frame(
     if isinstance(sigma_psf, str) and sigma_psf != "auto":
         raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
     if sigma_psf is not None and not isinstance(sigma_psf, str):
-        check_positive("sigma_psf", sigma_psf)
+        _sigma_setting(sigma_psf)
     rn = float(read_noise_e) if read_noise_e is not None else float(noise_e)
     meta["read_noise_e"] = rn
     meta["sigma_psf"] = sigma_psf
@@ -603,7 +634,7 @@ def process_frame(
 
     # the PSF width, fitted on the frame for sigma_psf="auto" (once there is something to fit)
     t0 = time.perf_counter()
-    sigma_val, sigma_info = _resolve_sigma(sigma_psf, frame, saturation)
+    sigma_val, sigma_info = _resolve_sigma(sigma_psf, frame, saturation, elliptical_psf)
     if sigma_info is not None:
         meta["sigma_psf_fit"] = sigma_info
         timings["sigma_fit"] = (time.perf_counter() - t0) * 1e3
@@ -634,7 +665,7 @@ def process_frame(
     t0 = time.perf_counter()
     from .centroid import estimate_with_flags
 
-    est = _make_estimator(estimator, sigma_psf=sigma_val, roi=roi, read_noise_e=rn, lut=_resolve_lut(lut, sigma_val),
+    est = _make_estimator(estimator, sigma_psf=sigma_val, roi=roi, read_noise_e=rn, lut=_resolve_lut(lut, _round_sigma(sigma_val)),
                           extra=estimator_settings)
     est_mask = roi_mask if roi_mask.any() else None
     off, eflags = estimate_with_flags(est, rois_e, est_mask)
@@ -659,7 +690,7 @@ def process_frame(
 
         okp = np.all(np.isfinite(off), axis=1) & (n_kept > 0) & ((flags & int(Flag.LEFT_ROI)) == 0)
         if okp.any():
-            psf = PixelGaussian(sigma_val)
+            psf = PixelGaussian(_round_sigma(sigma_val))  # a pair: its geometric mean (flux to ~0.2%)
             # The fraction at the estimated offset, floored at half the centred one so
             # that a wild estimate of a faint detection cannot inflate its flux.
             frac = (psf.stamp(off[okp, 0], off[okp, 1], roi) * kept[okp]).sum(axis=(1, 2))

@@ -178,6 +178,7 @@ class CogLut(EstimatorBase):
     """
 
     name = "cog_lut"
+    accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf=None, roi=None, lut=None):
         if roi is not None:

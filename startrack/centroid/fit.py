@@ -387,6 +387,7 @@ class Lsq(EstimatorBase):
     """
 
     name = "lsq"
+    accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, background=0.0, tol=1e-6, max_iter=30):
         sigma_psf = _sigma_setting(sigma_psf)
@@ -453,6 +454,7 @@ class ILSQF(EstimatorBase):
     """
 
     name = "ilsqf"
+    accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, background=0.0, xatol=1e-8, max_iter=10000):
         sigma_psf = _sigma_setting(sigma_psf)

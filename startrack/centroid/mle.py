@@ -100,6 +100,7 @@ class Mle(EstimatorBase):
     """
 
     name = "mle"
+    accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30):
         sigma_psf = _sigma_setting(sigma_psf)

@@ -36,8 +36,12 @@ def register(subparsers) -> None:
                    help="relative error of --fov-deg tolerated (default 0.01 = 1%%)")
     p.add_argument("--estimator", default="cog", help="centroid estimator (default cog)")
     p.add_argument("--roi", type=int, default=5, metavar="K", help="ROI size, odd (default 5)")
-    p.add_argument("--sigma-psf", default=None, metavar="S|auto",
-                   help="PSF radius in px, or 'auto' to fit it on the frame (needed by cog_lut, mle, ...)")
+    p.add_argument("--sigma-psf", default=None, metavar="S|SX,SY|auto",
+                   help="PSF radius in px, a pair SX,SY (elliptical PSF), or 'auto' to fit it on the frame "
+                        "(needed by cog_lut, mle, ...)")
+    p.add_argument("--elliptical-psf", action="store_true",
+                   help="with --sigma-psf auto: give the fitted (sigma_x, sigma_y) to the estimators with an "
+                        "elliptical model (mle, lsq, cog_lut) instead of their geometric mean")
     p.add_argument("--background", choices=("global", "local"), default="local",
                    help="background estimate (default local)")
     p.add_argument("--threshold", type=float, default=5.0, metavar="T",
@@ -65,9 +69,12 @@ def _sigma(value):
     if value is None or value == "auto":
         return value
     try:
-        return float(value)
+        parts = [float(v) for v in value.split(",")]
     except ValueError:
-        raise ParameterError(f"`--sigma-psf` must be a number of pixels or 'auto', got {value!r}") from None
+        parts = []
+    if len(parts) not in (1, 2):
+        raise ParameterError(f"`--sigma-psf` must be a number of pixels, a pair SX,SY or 'auto', got {value!r}")
+    return parts[0] if len(parts) == 1 else tuple(parts)
 
 
 def _cmd_solve(args) -> int:
@@ -88,6 +95,7 @@ def _cmd_solve(args) -> int:
         epoch=epoch,
         saturation=rf.saturation,
         process_kw={"gain_e_per_adu": args.gain},
+        elliptical_psf=args.elliptical_psf,
         fov_tolerance=args.fov_tolerance,
         mag_limit=args.mag_limit,
         min_matches=args.min_matches,

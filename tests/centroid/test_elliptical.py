@@ -132,8 +132,11 @@ def test_mle_with_the_pair_reaches_the_elliptical_crlb():
     err1 = get_centroider("mle", sigma_psf=float(np.sqrt(SX * SY)), read_noise_e=s)(rois) - truth
     rms1 = np.sqrt(np.mean(err1**2, axis=0))
     assert rms1[1] > 1.05 * rms[1] and np.sum(rms1**2) > 1.1 * np.sum(rms**2)
-    slope = np.polyfit(x0, err1[:, 0], 1)[0]  # the x error grows with the sub-pixel phase (model too wide)
-    assert abs(slope) > 10 * abs(np.polyfit(x0, err[:, 0], 1)[0])
+    # the excess is the noise-free (systematic) error of the round model, added in quadrature
+    bias = get_centroider("mle", sigma_psf=float(np.sqrt(SX * SY)), read_noise_e=s)(mean[:2000]) - truth[:2000]
+    b_rms = np.sqrt(np.mean(bias**2, axis=0))
+    assert b_rms[1] > 2e-3  # y: model too narrow, ~0.0034 px RMS over the sub-pixel phases
+    np.testing.assert_allclose(rms1[1], np.hypot(rms[1], b_rms[1]), rtol=0.03)
 
 
 @pytest.mark.parametrize("name", ["mle", "lsq", "ilsqf", "cog_lut"])
@@ -147,3 +150,58 @@ def test_bad_pairs_rejected(name, bad):
 def test_cog_lut_pair_below_invertibility_threshold_rejected():
     with pytest.raises(ParameterError, match="`sigma_psf`"):
         get_centroider("cog_lut", sigma_psf=(0.6, 0.3), roi=3)
+
+
+def _elliptical_frame(n_side=4, flux=1e6, noise=1.0, rng=0):
+    """A float frame with n_side^2 elliptical stars (SX, SY) on a grid, Gaussian pixel noise; truth (x, y)."""
+    rng = np.random.default_rng(rng)
+    size, step = 20 + 24 * n_side, 24
+    frame = 50.0 + rng.normal(0.0, noise, (size, size))
+    c = 20 + step * np.arange(n_side)
+    cx, cy = (a.ravel() for a in np.meshgrid(c, c))
+    dx, dy = rng.uniform(-0.5, 0.5, (2, cx.size))
+    st = elliptical_stamps(dx, dy, 9, SX, SY, flux)
+    for i in range(cx.size):  # a few stamps: a plain loop is clearest
+        frame[cy[i] - 4:cy[i] + 5, cx[i] - 4:cx[i] + 5] += st[i]
+    return frame, np.column_stack([cx + dx, cy + dy])
+
+
+def _errors(table, truth):
+    xy = np.column_stack([table["x"], table["y"]])
+    d = np.linalg.norm(xy[:, None, :] - truth[None, :, :], axis=2)
+    j = d.argmin(axis=1)
+    assert len(table) == len(truth) and len(set(j)) == len(truth)
+    return xy - truth[j]
+
+
+def test_pipeline_passes_the_pair():
+    from startrack.pipeline import _make_estimator, process_frame
+
+    frame, truth = _elliptical_frame()
+    pair = process_frame(frame, estimator="mle", roi=5, sigma_psf=(SX, SY))
+    assert pair.meta["sigma_psf"] == (SX, SY)
+    round_ = process_frame(frame, estimator="mle", roi=5, sigma_psf=float(np.sqrt(SX * SY)))
+    e_pair, e_round = _errors(pair, truth), _errors(round_, truth)
+    rms_pair, rms_round = np.sqrt(np.mean(e_pair**2, axis=0)), np.sqrt(np.mean(e_round**2, axis=0))
+    assert rms_pair.max() < 1e-3 and rms_round[1] > 2 * rms_pair[1]
+    # "auto" + elliptical_psf: the fitted pair reaches the estimator
+    auto = process_frame(frame, estimator="mle", roi=5, sigma_psf="auto", elliptical_psf=True)
+    sx, sy = auto.meta["sigma_psf"]
+    assert sx == pytest.approx(SX, rel=0.05) and sy == pytest.approx(SY, rel=0.05)
+    assert process_frame(frame, estimator="mle", roi=5, sigma_psf="auto").meta["sigma_psf"] == pytest.approx(
+        np.sqrt(sx * sy), rel=1e-9)
+    # estimators without an elliptical model get the geometric mean
+    assert _make_estimator("mle", sigma_psf=(SX, SY), roi=5, read_noise_e=1.0, lut=None, extra=None).sigma_psf == (SX, SY)
+    lin = _make_estimator("cog_linear", sigma_psf=(SX, SY), roi=3, read_noise_e=1.0, lut=None, extra=None)
+    assert lin.sigma_psf == pytest.approx(np.sqrt(SX * SY))
+    with pytest.raises(ParameterError, match="`sigma_psf`"):
+        process_frame(frame, estimator="mle", sigma_psf=(SX, -1.0))
+
+
+def test_solve_cli_parses_a_pair():
+    from startrack.commands.solve import _sigma
+
+    assert _sigma("0.54,0.64") == (0.54, 0.64) and _sigma("0.6") == 0.6 and _sigma("auto") == "auto"
+    for bad in ("0.5,0.6,0.7", "a,b", ""):
+        with pytest.raises(ParameterError, match="`--sigma-psf`"):
+            _sigma(bad)
