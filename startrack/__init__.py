@@ -73,6 +73,8 @@ _LAZY = {
     "StudyConfig": "study",
     "run_study": "study",
     "load_study": "study",
+    "EstimatorSpec": "study",
+    "find_minima": "study",
 }
 
 _SUBMODULES = {
