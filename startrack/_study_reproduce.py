@@ -8,7 +8,6 @@ paper's numbers beside ours and pass/fail checks of the issue's targets.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
@@ -230,7 +229,6 @@ def _concat(tables):
 # Table 1
 
 def _table1(ctx):
-    from .centroid import get_centroider
     from . import _study_engine as E
 
     n_batch = 500 if ctx.quick else 4000

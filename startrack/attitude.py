@@ -121,7 +121,7 @@ from scipy.spatial import cKDTree
 from . import _starid
 from .camera import Camera, radecroll_from_matrix
 from .catalog import apply_proper_motion, radec_to_vectors, read_bsc5
-from .errors import ParameterError, ShapeError, SolveError, check_finite, check_nonnegative, check_positive
+from .errors import ParameterError, ShapeError, SolveError, check_finite, check_nonnegative, check_positive, check_frame_shape, check_points
 from .table import Table
 
 log = logging.getLogger(__name__)
@@ -135,15 +135,6 @@ _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 # ---------------------------------------------------------------------------
 # Wahba's problem
 # ---------------------------------------------------------------------------
-def _as_vectors(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.ndim == 1 and v.shape[0] == 3:
-        v = v[None, :]
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ShapeError(f"`{name}` must have shape (n, 3), got {v.shape}")
-    return v
-
-
 def wahba(body, ref, weights=None) -> np.ndarray:
     """Rotation minimising Wahba's loss: sum_i w_i |b_i - R r_i|^2 (SVD method).
 
@@ -176,8 +167,8 @@ def wahba(body, ref, weights=None) -> np.ndarray:
     R = U diag(1, 1, det U det V) V^T (Markley 1988). It is unique when the
     second-smallest singular value plus the sign-corrected smallest is > 0.
     """
-    b = _as_vectors(body, "body")
-    r = _as_vectors(ref, "ref")
+    b = check_points("body", body, 3)
+    r = check_points("ref", ref, 3)
     if b.shape != r.shape:
         raise ShapeError(f"`body` and `ref` must have the same shape, got {b.shape} and {r.shape}")
     check_finite("body", b)
@@ -237,8 +228,8 @@ def solve_attitude(body, ref, weights=None, *, clip: float = 4.0, clip_floor: fl
     residual : ndarray of shape (n,)
         Angle between each ``body`` vector and ``R @ ref``, radians.
     """
-    b = _as_vectors(body, "body")
-    r = _as_vectors(ref, "ref")
+    b = check_points("body", body, 3)
+    r = check_points("ref", ref, 3)
     w = np.ones(len(b)) if weights is None else np.asarray(weights, dtype=float)
     inl = np.ones(len(b), dtype=bool)
     R = wahba(b, r, w)
@@ -578,7 +569,7 @@ def fit_camera(det_xy, ref_vectors, R0, lens: Lens, *, fit_focal: bool = True, f
     from scipy.optimize import least_squares
 
     det_xy = np.asarray(det_xy, dtype=float).reshape(-1, 2)
-    ref = _as_vectors(ref_vectors, "ref_vectors")
+    ref = check_points("ref_vectors", ref_vectors, 3)
     n = len(det_xy)
     allowed = np.ones(n, dtype=bool) if fit_mask is None else np.asarray(fit_mask, dtype=bool)
     f0 = lens.focal_length_px
@@ -788,17 +779,6 @@ def _check_xy(xy):
     return xy
 
 
-def _check_shape(shape):
-    try:
-        h, w = (int(s) for s in shape)
-        ok = (h, w) == tuple(shape) and h > 0 and w > 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
-    return h, w
-
-
 def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pred, n_det, n_trials, n_fixed,
             min_matches, false_alarm, t0, n_hyp) -> SolveResult:
     """Assemble a SolveResult from a fit."""
@@ -902,7 +882,7 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1: float 
     from .camera import as_attitude_matrix
 
     t0 = time.perf_counter() if _t0 is None else _t0
-    h, w = _check_shape(shape)
+    h, w = check_frame_shape("shape", shape)
     xy = _check_xy(xy)
     R = as_attitude_matrix(attitude)
     if focal_length_px is None:
@@ -1026,7 +1006,7 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         `xy` is not (n, 2).
     """
     t0 = time.perf_counter()
-    h, w = _check_shape(shape)
+    h, w = check_frame_shape("shape", shape)
     xy = _check_xy(xy)
     check_positive("fov_deg", fov_deg)
     if fov_deg >= 120:

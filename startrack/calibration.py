@@ -65,6 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CalibrationError, ParameterError, check_odd_roi, check_positive
+from .table import to_jsonable
 
 log = logging.getLogger(__name__)
 
@@ -80,29 +81,8 @@ CALIB_DIR = Path(__file__).resolve().parent / "calib"
 # ---------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------
-def _jsonable(value):
-    """Plain-Python (JSON-serialisable) copy of `value` (numpy scalars/arrays -> Python)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.bool_,)):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, float):
-        return value if math.isfinite(value) else repr(value)
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
-    return repr(value)
-
-
 def _settings_meta(settings: dict) -> dict:
-    return {k: _jsonable(v) for k, v in sorted(settings.items())}
+    return {k: to_jsonable(v) for k, v in sorted(settings.items())}
 
 
 def _now_utc() -> str:
@@ -327,7 +307,7 @@ class Lut:
             "n_nodes": int(self.true.size),
             "valid_range": list(self.valid_range),
             "true_range": list(self.true_range),
-            "meta": _jsonable({k: v for k, v in self.meta.items() if k != "version"}),
+            "meta": to_jsonable({k: v for k, v in self.meta.items() if k != "version"}),
         }
 
     def save(self, path) -> tuple:
@@ -484,7 +464,7 @@ class LutFamily:
             "roi": self.roi,
             "n_nodes": int(self.true.size),
             "sigma": self.sigma.tolist(),
-            "meta": _jsonable(self.meta),
+            "meta": to_jsonable(self.meta),
         }
         return _save_pair(path, {"true": self.true, "measured": self.measured, "sigma": self.sigma}, header)
 

@@ -36,7 +36,7 @@ __all__ = [
 import numpy as np
 
 from .catalog import radec_to_vectors, vectors_to_radec
-from .errors import ParameterError, ShapeError, check_choice, check_finite, check_positive
+from .errors import ParameterError, ShapeError, check_choice, check_finite, check_positive, check_frame_shape, check_points
 
 
 # ---------------------------------------------------------------------------
@@ -190,26 +190,6 @@ def as_attitude_matrix(attitude) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # camera
 # ---------------------------------------------------------------------------
-def _as_points(xy, name="xy"):
-    xy = np.asarray(xy, dtype=float)
-    if xy.ndim == 1 and xy.shape[0] == 2:
-        xy = xy[None, :]
-    if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ShapeError(f"`{name}` must have shape (n, 2) with (x, y) columns, got {xy.shape}")
-    return xy
-
-
-def _as_shape(shape):
-    try:
-        h, w = (int(s) for s in shape)
-        ok = (h, w) == tuple(shape)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok or h <= 0 or w <= 0:
-        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
-    return h, w
-
-
 class Camera:
     """A pinhole camera with square (or rectangular) pixels and optional OpenCV distortion.
 
@@ -261,7 +241,7 @@ class Camera:
     ):
         if shape is None:
             raise ParameterError("`shape` (H, W) is required, got None")
-        self.shape = _as_shape(shape)
+        self.shape = check_frame_shape("shape", shape)
         h, w = self.shape
         self.pixel_pitch_um = None if pixel_pitch_um is None else float(check_positive("pixel_pitch_um", pixel_pitch_um))
         if camera_matrix is not None:
@@ -315,7 +295,7 @@ class Camera:
         if fov_deg >= 180:
             raise ParameterError(f"`fov_deg` must be < 180 for a pinhole camera, got {fov_deg!r}")
         check_choice("axis", axis, ("x", "y"))
-        h, w = _as_shape(shape)
+        h, w = check_frame_shape("shape", shape)
         n = w if axis == "x" else h
         f = (n / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
         return cls(shape=(h, w), focal_length_px=f, pixel_pitch_um=pixel_pitch_um, **kwargs)
@@ -396,7 +376,7 @@ class Camera:
     # -- normalised image coordinates ---------------------------------------
     def _normalised(self, xy):
         """Undistorted normalised coordinates (X/Z, Y/Z), (n, 2), of pixel positions."""
-        xy = _as_points(xy)
+        xy = check_points("xy", xy, 2, what="(x, y) columns")
         if self.dist_coeffs is None or len(xy) == 0:
             return np.column_stack([(xy[:, 0] - self.cx) / self.fx, (xy[:, 1] - self.cy) / self.fy])
         import cv2
@@ -457,7 +437,7 @@ class Camera:
 
     def angles_to_pixels(self, phi) -> np.ndarray:
         """Pixel positions (n, 2) of angles (n, 2) = (phi_x, phi_y), radians, |phi| < pi/2."""
-        phi = _as_points(phi, "phi")
+        phi = check_points("phi", phi, 2, what="(phi_x, phi_y) columns")
         return self._from_normalised(np.tan(phi))
 
     def angle_between(self, xy1, xy2) -> np.ndarray:
@@ -469,7 +449,7 @@ class Camera:
     # -- sky ----------------------------------------------------------------------
     def contains(self, xy, margin: float = 0.0) -> np.ndarray:
         """Bool (n,): pixel positions inside the frame (centre within [-0.5 + margin, N - 0.5 - margin])."""
-        xy = _as_points(xy)
+        xy = check_points("xy", xy, 2, what="(x, y) columns")
         h, w = self.shape
         with np.errstate(invalid="ignore"):
             return (

@@ -22,18 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive
-
-
-def _check_shape(shape):
-    try:
-        h, w = (int(s) for s in shape)
-        ok = (h, w) == tuple(shape)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok or h <= 0 or w <= 0:
-        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
-    return (h, w)
+from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive, check_frame_shape
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,7 +79,7 @@ class Detector:
     _bg: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "shape", _check_shape(self.shape))
+        object.__setattr__(self, "shape", check_frame_shape("shape", self.shape))
         check_nonnegative("read_noise_e", self.read_noise_e)
         check_nonnegative("dark_current_e_s", self.dark_current_e_s)
         check_positive("exposure_s", self.exposure_s)

@@ -22,6 +22,8 @@ __all__ = [
     "check_finite",
     "check_odd_roi",
     "check_choice",
+    "check_frame_shape",
+    "check_points",
 ]
 
 import numpy as np
@@ -120,3 +122,30 @@ def check_choice(name: str, value, allowed):
     if value not in allowed:
         raise ParameterError(f"`{name}` must be one of {sorted(map(str, allowed))}, got {value!r}")
     return value
+
+
+def check_frame_shape(name: str, shape) -> tuple:
+    """Return `shape` as ``(H, W)`` ints, or raise unless it is two positive integers."""
+    try:
+        h, w = (int(s) for s in shape)
+        ok = (h, w) == tuple(shape) and h > 0 and w > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"`{name}` must be two positive integers (H, W), got {shape!r}")
+    return h, w
+
+
+def check_points(name: str, points, dim: int = 2, *, what: str = "") -> np.ndarray:
+    """Return `points` as a float (n, dim) array; a single point of shape (dim,) becomes (1, dim).
+
+    Raises ShapeError naming `name` otherwise. `what` describes the columns in the message,
+    e.g. ``"(x, y) columns"``.
+    """
+    a = np.asarray(points, dtype=float)
+    if a.ndim == 1 and a.shape[0] == dim:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != dim:
+        cols = f" with {what}" if what else ""
+        raise ShapeError(f"`{name}` must have shape (n, {dim}){cols}, got {a.shape}")
+    return a

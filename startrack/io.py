@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FrameError, ParameterError, ShapeError, check_choice
-from .table import Table, atomic_write_bytes, atomic_write_text
+from .errors import FrameError, ParameterError, ShapeError, check_choice, check_points
+from .table import Table, atomic_write_bytes, atomic_write_text, to_jsonable
 
 #: file suffixes :func:`read_frame` and :func:`write_frame` know
 FRAME_SUFFIXES = (".png", ".tif", ".tiff", ".fits", ".fit", ".fts")
@@ -233,26 +233,6 @@ def sidecar_paths(frame_path):
     return p.with_suffix(".truth.csv"), p.with_suffix(".json")
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return str(obj)  # "inf"/"nan": JSON has no infinities
-    return obj
-
-
 def write_sidecar(path, settings: dict) -> Path:
     """Write `settings` (plain types, numpy scalars and arrays allowed) as JSON, atomically.
 
@@ -260,7 +240,7 @@ def write_sidecar(path, settings: dict) -> Path:
     """
     if not isinstance(settings, dict):
         raise ParameterError(f"`settings` must be a dict, got {type(settings).__name__}")
-    atomic_write_text(path, json.dumps(_jsonable(settings), indent=2, sort_keys=False) + "\n")
+    atomic_write_text(path, json.dumps(to_jsonable(settings), indent=2, sort_keys=False) + "\n")
     return Path(path)
 
 
@@ -287,15 +267,6 @@ def read_truth(path, *, required=("x", "y")) -> Table:
 # ---------------------------------------------------------------------------
 # pixel conventions
 # ---------------------------------------------------------------------------
-def _xy(xy, name):
-    a = np.asarray(xy, dtype=float)
-    if a.ndim == 1 and a.shape[0] == 2:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise ShapeError(f"`{name}` must have shape (n, 2), got {a.shape}")
-    return a
-
-
 def to_tetra3_centroids(xy) -> np.ndarray:
     """Our (x, y) positions (n, 2) -> tetra3 / cedar-solve centroids (n, 2) = (y, x), first pixel centre at (0.5, 0.5).
 
@@ -305,21 +276,21 @@ def to_tetra3_centroids(xy) -> np.ndarray:
     array([[ 0.5,  0.5],
            [ 2.5, 10.5]])
     """
-    a = _xy(xy, "xy")
+    a = check_points("xy", xy, 2)
     return a[:, ::-1] + 0.5
 
 
 def from_tetra3_centroids(yx) -> np.ndarray:
     """tetra3 centroids (n, 2) = (y, x), (0.5, 0.5) at the first pixel centre -> our (x, y) (n, 2)."""
-    a = _xy(yx, "yx")
+    a = check_points("yx", yx, 2)
     return a[:, ::-1] - 0.5
 
 
 def to_fits_pixels(xy) -> np.ndarray:
     """Our (x, y) -> FITS / DS9 1-based (x, y): the first pixel centre is (1, 1)."""
-    return _xy(xy, "xy") + 1.0
+    return check_points("xy", xy, 2) + 1.0
 
 
 def from_fits_pixels(xy) -> np.ndarray:
     """FITS / DS9 1-based (x, y) -> our 0-based (x, y)."""
-    return _xy(xy, "xy") - 1.0
+    return check_points("xy", xy, 2) - 1.0

@@ -40,7 +40,7 @@ import numpy as np
 from . import detect
 from .errors import FrameError, ParameterError, ShapeError, check_choice, check_nonnegative, check_odd_roi, check_positive
 from .flags import BAD, Flag
-from .table import Table
+from .table import Table, to_jsonable
 
 log = logging.getLogger(__name__)
 
@@ -917,34 +917,19 @@ def run_demo(*, shape=(1024, 1024), n_stars: int = 100, sigma_psf: float = 0.6, 
         truth.to_csv(out / "truth.csv")
         files["truth"] = str(out / "truth.csv")
         summary = {"settings": settings, "camera": camera.describe(), "results": rows}
-        atomic_write_text(out / "summary.json", json.dumps(_jsonable(summary), indent=2))
+        atomic_write_text(out / "summary.json", json.dumps(_json_null(summary), indent=2))
         files["summary"] = str(out / "summary.json")
     return {"rows": rows, "tables": tables, "frame": frame, "truth": truth, "camera": camera,
             "settings": settings, "files": files}
 
 
-def _jsonable(obj):
-    """Plain JSON types: NaN/inf -> None, numpy scalars and arrays -> Python."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if np.isfinite(v) else None
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if obj is None or isinstance(obj, (str, int, bool)):
-        return obj
-    return repr(obj)
+def _json_null(obj):
+    """Plain JSON types with NaN/inf as None (for star tables read by other tools)."""
+    return to_jsonable(obj, nonfinite="null")
 
 
 def table_records(table) -> list:
     """Rows of a Table as a list of dicts of plain JSON types (NaN -> None)."""
     cols = table.colnames
-    data = [_jsonable(np.asarray(table[c])) for c in cols]
+    data = [_json_null(np.asarray(table[c])) for c in cols]
     return [dict(zip(cols, vals)) for vals in zip(*data)] if cols else []

@@ -42,7 +42,7 @@ import logging
 import numpy as np
 
 from .detector import Detector
-from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive
+from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive, check_frame_shape
 from .flags import Flag
 from .psf import PSF, Airy, ImagePSF, PixelGaussian
 from .table import Table
@@ -51,17 +51,6 @@ log = logging.getLogger(__name__)
 
 #: largest star flux render accepts, electrons (numpy's Poisson sampler stops near 9e18)
 MAX_FLUX_E = 1e15
-
-
-def _shape(shape):
-    try:
-        h, w = (int(s) for s in shape)
-        ok = (h, w) == tuple(shape)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok or h <= 0 or w <= 0:
-        raise ParameterError(f"`shape` must be two positive integers (H, W), got {shape!r}")
-    return h, w
 
 
 # ---------------------------------------------------------------------------
@@ -105,7 +94,7 @@ def random_stars(
     """
     from scipy.spatial import cKDTree
 
-    h, w = _shape(shape)
+    h, w = check_frame_shape("shape", shape)
     try:
         n_int = int(n)
         ok = n_int == n and n_int >= 0
@@ -219,7 +208,7 @@ def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
     flux_frame_e : ndarray (n,)
     flags : ndarray of int64 (n,)
     """
-    h, w = _shape(shape)
+    h, w = check_frame_shape("shape", shape)
     stars = _check_stars(stars)
     k = _stamp_size(psf, stamp_size, (h, w))
     n = len(stars)
@@ -482,7 +471,7 @@ def render_field(
         `settings` (plain JSON types) holds every setting and the seed;
         ``rerender(settings)`` returns the same frame and truth.
     """
-    if tuple(_shape(shape)) != tuple(detector.shape):
+    if tuple(check_frame_shape("shape", shape)) != tuple(detector.shape):
         raise ShapeError(f"`shape` {tuple(shape)} differs from the detector shape {detector.shape}")
     star_rng, noise_rng = _seed(seed)
     stars = random_stars(n_stars, shape, flux_range_e, star_rng, margin=margin, min_separation=min_separation)

@@ -9,7 +9,7 @@ pixel centres).
 
 from __future__ import annotations
 
-__all__ = ["Table"]
+__all__ = ["Table", "to_jsonable", "atomic_write_bytes", "atomic_write_text"]
 
 import csv
 import io as _io
@@ -193,3 +193,36 @@ def atomic_write_bytes(path, data: bytes):
 def atomic_write_text(path, text: str):
     """Text version of :func:`atomic_write_bytes` (UTF-8)."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def to_jsonable(obj, *, nonfinite: str = "string"):
+    """A copy of `obj` made of plain JSON types (dict, list, str, int, float, bool, None).
+
+    numpy scalars and arrays become Python numbers and lists, paths and other
+    objects their ``str``/``repr``. JSON has no NaN or infinity: with
+    ``nonfinite="string"`` they become ``"nan"``, ``"inf"``, ``"-inf"`` (what
+    sidecars and LUT metadata use, so that settings read back exactly);
+    with ``nonfinite="null"`` they become None (star tables for other tools).
+    """
+    if nonfinite not in ("string", "null"):
+        raise ParameterError(f"`nonfinite` must be 'string' or 'null', got {nonfinite!r}")
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v, nonfinite=nonfinite) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v, nonfinite=nonfinite) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist(), nonfinite=nonfinite)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        if np.isfinite(v):
+            return v
+        return None if nonfinite == "null" else repr(v)
+    if obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, Path):
+        return str(obj)
+    return repr(obj)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 
 import numpy as np
 import pytest
@@ -16,7 +15,6 @@ import pytest
 from startrack import calibration as cal
 from startrack.calibration import (
     Lut,
-    LutFamily,
     blind_lut,
     blind_lut_rms_theory,
     blind_stars_needed,

@@ -45,7 +45,8 @@ def register(subparsers) -> None:
 
 def _cmd_demo(args) -> int:
     from ..errors import ParameterError
-    from ..pipeline import _jsonable, run_demo
+    from ..table import to_jsonable
+    from ..pipeline import run_demo
 
     if len(args.size) == 1:
         shape = (args.size[0], args.size[0])
@@ -66,7 +67,7 @@ def _cmd_demo(args) -> int:
     )
     rows = res["rows"]
     if args.json:
-        print(json.dumps(_jsonable({"settings": res["settings"], "results": rows, "files": res["files"]}), indent=1))
+        print(json.dumps(to_jsonable({"settings": res["settings"], "results": rows, "files": res["files"]}, nonfinite="null"), indent=1))
         return 0
     cam = res["camera"]
     print(

@@ -92,7 +92,8 @@ def _sigma(value):
 def _cmd_process(args) -> int:
     from ..centroid import CENTROIDERS
     from ..io import read_frame, read_truth
-    from ..pipeline import _jsonable, accuracy, process_frame, table_records
+    from ..table import to_jsonable
+    from ..pipeline import accuracy, process_frame, table_records
     from ..table import Table, atomic_write_text
 
     if args.list_estimators:
@@ -150,7 +151,7 @@ def _cmd_process(args) -> int:
             atomic_write_text(args.csv, text)
     if args.json:
         obj = dict(summary, stars=table_records(stars))
-        text = json.dumps(_jsonable(obj), indent=1)
+        text = json.dumps(to_jsonable(obj, nonfinite="null"), indent=1)
         if args.json == "-":
             sys.stdout.write(text + "\n")
         else:
