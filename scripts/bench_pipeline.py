@@ -41,7 +41,8 @@ cv2.setNumThreads(1)
 
 from startrack.camera import Camera  # noqa: E402
 from startrack.detector import Detector  # noqa: E402
-from startrack.pipeline import _jsonable, match_to_truth, process_frame  # noqa: E402
+from startrack.pipeline import match_to_truth, process_frame  # noqa: E402
+from startrack.table import to_jsonable  # noqa: E402
 from startrack.psf import PixelGaussian  # noqa: E402
 from startrack.render import render_field  # noqa: E402
 
@@ -181,7 +182,7 @@ def main(argv=None):
             "mle_rms_y_over_sep": pm["rms_y"] / sp["rms_y"],
             "target_mle_at_or_below_sep": pm["rms_x"] <= sp["rms_x"] and pm["rms_y"] <= sp["rms_y"],
         })
-    text = json.dumps(_jsonable(res), indent=2)
+    text = json.dumps(to_jsonable(res, nonfinite="null"), indent=2)
     print(text)
     if args.json:
         with open(args.json, "w") as fh:
