@@ -136,6 +136,19 @@ def _estimator_name(estimator) -> str:
 # ---------------------------------------------------------------------------
 # the LUT type
 # ---------------------------------------------------------------------------
+def _interp_extrapolate(z, xp, fp):
+    """np.interp on increasing nodes `xp`, extended linearly along the end segments beyond them."""
+    z = np.asarray(z, dtype=float)
+    out = np.interp(z, xp, fp)
+    lo = z < xp[0]
+    hi = z > xp[-1]
+    if lo.any():
+        out = np.where(lo, fp[0] + (z - xp[0]) * ((fp[1] - fp[0]) / (xp[1] - xp[0])), out)
+    if hi.any():
+        out = np.where(hi, fp[-1] + (z - xp[-1]) * ((fp[-1] - fp[-2]) / (xp[-1] - xp[-2])), out)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Lut:
     """A per-axis lookup table from measured to true offsets.
@@ -242,19 +255,12 @@ class Lut:
 
     # -- use ---------------------------------------------------------------
     def invert(self, measured):
-        """True offsets for measured offsets (any shape), per Eq. 28; NaN stays NaN."""
-        z = np.asarray(measured, dtype=float)
-        xm, xt = self.measured, self.true
-        out = np.interp(z, xm, xt)
-        lo = z < xm[0]
-        hi = z > xm[-1]
-        if lo.any():
-            s = (xt[1] - xt[0]) / (xm[1] - xm[0])
-            out = np.where(lo, xt[0] + (z - xm[0]) * s, out)
-        if hi.any():
-            s = (xt[-1] - xt[-2]) / (xm[-1] - xm[-2])
-            out = np.where(hi, xt[-1] + (z - xm[-1]) * s, out)
-        return out
+        """True offsets for measured offsets (any shape), per Eq. 28; NaN stays NaN.
+
+        Piecewise-linear between the nodes, linear extrapolation along the end
+        segments beyond them (no clipping; ``shared/paper/NOTES.md``).
+        """
+        return _interp_extrapolate(measured, self.measured, self.true)
 
     def apply(self, offsets):
         """Correct an (n, 2) array of measured (x, y) offsets; returns a new array.
@@ -283,8 +289,11 @@ class Lut:
         return out, np.where(outside, int(Flag.LUT_EXTRAPOLATED), 0).astype(np.int64)
 
     def forward(self, true):
-        """f_lu: the measured offset for a true offset (linear interpolation)."""
-        return np.interp(np.asarray(true, dtype=float), self.true, self.measured)
+        """f_lu: the measured offset for a true offset (linear interpolation, linear extrapolation).
+
+        The exact inverse of :meth:`invert`, also beyond the table.
+        """
+        return _interp_extrapolate(true, self.true, self.measured)
 
     def error_against(self, reference: "Lut", x_range=(-0.5, 0.5), n: int = 1001) -> np.ndarray:
         """Position error of this LUT where `reference` is right, on a grid of true offsets.

@@ -56,3 +56,35 @@ def test_register_duplicate_raises_and_overwrite():
         assert get_centroider("_test_mine") is mine
     finally:
         CENTROIDERS.pop("_test_mine", None)
+
+
+def test_entry_point_group_is_loaded(monkeypatch):
+    """A third-party estimator published in the `startrack.centroiders` group becomes a registered name."""
+    from importlib import metadata
+
+    from startrack.centroid import _registry
+
+    def third_party(rois, mask=None):
+        return np.full((len(rois), 2), 0.25)
+
+    class FakeEntryPoint:
+        name = "_test_plugin"
+
+        def load(self):
+            return third_party
+
+    calls = []
+
+    def fake_entry_points(group=None):
+        calls.append(group)
+        return [FakeEntryPoint()] if group == "startrack.centroiders" else []
+
+    monkeypatch.setattr(metadata, "entry_points", fake_entry_points)
+    monkeypatch.setattr(_registry, "_ENTRY_POINTS_LOADED", False)
+    try:
+        est = get_centroider("_test_plugin")
+        assert calls == ["startrack.centroiders"]
+        np.testing.assert_array_equal(est(np.ones((3, 3, 3))), np.full((3, 2), 0.25))
+        assert "_test_plugin" in CENTROIDERS
+    finally:
+        CENTROIDERS.pop("_test_plugin", None)
