@@ -374,22 +374,7 @@ def _save_pair(path, arrays: dict, header: dict):
     # does not match, which load_lut refuses (never a silently mixed pair).
     atomic_write_bytes(npz_path, buf.getvalue())
     atomic_write_text(json_path, text)
-    _umask_permissions(npz_path, json_path)
     return npz_path, json_path
-
-
-def _umask_permissions(*paths):
-    # the temporary files behind the atomic writes are created 0600; give the
-    # finished files the usual permissions (0666 minus the umask)
-    import os
-
-    mask = os.umask(0)
-    os.umask(mask)
-    for p in paths:
-        try:
-            os.chmod(p, 0o666 & ~mask)
-        except OSError:  # pragma: no cover - e.g. a file system without modes
-            pass
 
 
 # ---------------------------------------------------------------------------
@@ -1563,7 +1548,6 @@ def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | No
     from .table import atomic_write_bytes
 
     atomic_write_bytes(path, buf.getvalue())
-    _umask_permissions(path)
     return Path(path)
 
 
