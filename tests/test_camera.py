@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from conftest import bright_peaks
+
 from startrack.camera import (
     Camera,
     as_attitude_matrix,
@@ -119,29 +121,13 @@ def test_radecroll_and_quaternion_round_trip(ra, dec, roll):
     assert np.allclose(Rotation.from_quat(q_last).as_matrix(), R, atol=1e-14)
 
 
-def _peaks_cog(img, threshold, half=3):
-    """Bright local maxima of a frame and their 7x7 centres of gravity above the median (test's own search)."""
-    import cv2
-
-    d = img.astype(float) - np.median(img)
-    mx = cv2.dilate(d, np.ones((2 * half + 1, 2 * half + 1)))
-    ys, xs = np.nonzero((d == mx) & (d > threshold))
-    keep = (xs >= half) & (xs < img.shape[1] - half) & (ys >= half) & (ys < img.shape[0] - half)
-    g = np.arange(-half, half + 1)
-    out = []
-    for x, y in zip(xs[keep], ys[keep]):  # a few dozen peaks
-        r = np.clip(d[y - half:y + half + 1, x - half:x + half + 1], 0, None)
-        out.append((x + (r.sum(0) * g).sum() / r.sum(), y + (r.sum(1) * g).sum() / r.sum()))
-    return np.array(out)
-
-
 def test_catalogue_projection_matches_real_tetra3_frame(real_dir):
     """BSC stars projected with the published solution land within 1 px of the real frame's stars."""
     import cv2
 
     img = cv2.imread(str(real_dir / "tetra3_2019-07-29T204726_Alt40_Azi-45_Try1.tiff"), cv2.IMREAD_UNCHANGED)
     assert img.shape == SHAPE
-    found = _peaks_cog(img, threshold=2000)
+    found = bright_peaks(img, threshold=2000)
     cat = apply_proper_motion(read_bsc5(), 2019.57)
     cat = cat[np.flatnonzero(cat["mag"] < 6.0)]
     cam = Camera.from_fov(ALT40["fov"], SHAPE)

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+
+from conftest import bright_peaks
 from scipy import stats
 
 from startrack import io
@@ -190,21 +192,6 @@ def test_sky_field_truth_and_rerender(tmp_path):
     assert np.array_equal(frame, f2) and np.array_equal(truth["id"], t2["id"])
 
 
-def _peaks(img, threshold, half=3):
-    import cv2
-
-    d = img.astype(float) - np.median(img)
-    mx = cv2.dilate(d, np.ones((2 * half + 1, 2 * half + 1)))
-    ys, xs = np.nonzero((d == mx) & (d > threshold))
-    keep = (xs >= half) & (xs < img.shape[1] - half) & (ys >= half) & (ys < img.shape[0] - half)
-    g = np.arange(-half, half + 1)
-    out = []
-    for x, y in zip(xs[keep], ys[keep]):  # a few dozen peaks
-        r = np.clip(d[y - half:y + half + 1, x - half:x + half + 1], 0, None)
-        out.append((x + (r.sum(0) * g).sum() / r.sum(), y + (r.sum(1) * g).sum() / r.sum()))
-    return np.array(out)
-
-
 def test_catalogue_field_matches_real_frame(real_dir):
     """Bright stars of a rendered BSC field at the published solution sit within 1 px of the real frame's."""
     real = io.read_frame(real_dir / "tetra3_2019-07-29T204726_Alt40_Azi-45_Try1.tiff")
@@ -212,8 +199,8 @@ def test_catalogue_field_matches_real_frame(real_dir):
     det = Detector(real.shape, exposure_s=0.2, background_e=200.0, read_noise_e=10.0, offset_adu=100.0)
     frame, truth = render_sky(read_bsc5(), cam, ALT40, PixelGaussian(0.6), det, aperture_mm=35.0 / 1.9,
                               mag_limit=6.0, epoch=2019.57, rng=1)
-    rendered = _peaks(frame, threshold=30 * 10.0)
-    found = _peaks(real, threshold=2000)
+    rendered = bright_peaks(frame, threshold=30 * 10.0)
+    found = bright_peaks(real, threshold=2000)
     assert len(rendered) >= 10
     d = np.linalg.norm(rendered[:, None, :] - found[None, :, :], axis=2).min(axis=1)
     assert np.all(d < 1.0), np.sort(d)
