@@ -25,6 +25,10 @@ BY-SA 3.0 IGO"):
    in electrons through a gain estimated from the background as level /
    noise^2, i.e. assuming a shot-noise-limited sky), RMS over the stars.
 
+Rows ", joint camera" refit the same stars with ONE camera for the four frames
+(:func:`startrack.attitude.calibrate_camera`: shared focal length, k1 and
+principal point, an attitude per frame; 16 instead of 20 parameters).
+
 Variants: "(sx, sy)" gives the estimator the fitted pair (sigma_x, sigma_y)
 (elliptical, axis-aligned pixel-integrated Gaussian: mle, lsq, cog_lut with one
 table per axis); "+ blind LUT" corrects the estimator's raw offsets with
@@ -86,6 +90,9 @@ ESTIMATORS = [
     ("cog 3x3 + blind LUT", "cog", 3, "blind"),
     ("mle 5x5 (sx, sy) + blind LUT", "mle", 5, "pair", "blind"),
 ]
+
+#: rows refitted with one camera for the four frames (attitude.calibrate_camera: shared f, k1, principal point)
+JOINT = ["cog 5x5", "mle 5x5 (sx, sy)", "cog 3x3 + blind LUT", "mle 5x5 (sx, sy) + blind LUT"]
 
 
 def _real_dir():
@@ -209,6 +216,30 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
         rows.append({"estimator": label, "n_stars": n, "rms_x_px": float(rms[0]), "rms_y_px": float(rms[1]),
                      "rms_x_px_dof": float(rms[0] * dof), "rms_y_px_dof": float(rms[1] * dof),
                      "rms_arcsec": float(np.sqrt(np.mean(ang**2)))})
+    # one camera for the four frames: f, k1 and the principal point shared, an attitude per frame
+    # (attitude.calibrate_camera on exactly the same stars, no rejection)
+    joint = {}
+    for label in JOINT:
+        if label not in fits:
+            continue
+        F = fits[label]
+        h, w = per_frame[0]["shape"]
+        start = A.Lens(float(np.median([ft["lens"].focal_length_px for ft in F])),
+                       float(np.median([ft["lens"].k1 for ft in F])), (w - 1) / 2.0, (h - 1) / 2.0, (h, w))
+        cal = A.calibrate_camera([(ft["xy"], ft["vec"], ft["R"]) for ft in F], (h, w), lens=start, clip=np.inf)
+        rows.append({"estimator": f"{label}, joint camera", "n_stars": int(cal.n_fit.sum()),
+                     "rms_x_px": float(cal.pooled_rms_px[0]), "rms_y_px": float(cal.pooled_rms_px[1]),
+                     "rms_x_px_dof": float(cal.pooled_rms_px_dof[0]), "rms_y_px_dof": float(cal.pooled_rms_px_dof[1]),
+                     "rms_arcsec": float(cal.pooled_rms_arcsec)})
+        joint[label] = {"focal_length_px": cal.lens.focal_length_px, "k1": cal.lens.k1,
+                        "principal_point": [cal.lens.cx, cal.lens.cy], "fov_deg": cal.fov_deg, "sigma": cal.sigma,
+                        "n_params": cal.n_params, "per_frame_k1": [float(ft["lens"].k1) for ft in F],
+                        "per_frame_f": [float(ft["lens"].focal_length_px) for ft in F]}
+        log(f"joint camera, {label}: f {cal.lens.focal_length_px:.2f} +- {cal.sigma['focal_length_px']:.2f} px, "
+            f"k1 {cal.lens.k1:.4f} +- {cal.sigma['k1']:.4f} (per frame {np.round(joint[label]['per_frame_k1'], 3)}), "
+            f"principal point ({cal.lens.cx:.1f} +- {cal.sigma['cx']:.1f}, {cal.lens.cy:.1f} +- {cal.sigma['cy']:.1f}), "
+            f"FOV {cal.fov_deg:.5f} deg; RMS {cal.pooled_rms_px[0]:.4f}/{cal.pooled_rms_px[1]:.4f} px "
+            f"({cal.n_params} parameters)")
     # noise floor: the Cramer-Rao bound of each common star, in electrons with the gain estimated from the
     # background (flux from CoG 5x5; the background noise, shot noise of the sky, as pixel noise)
     from startrack.theory import crlb
@@ -218,7 +249,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     rows.append({"estimator": "CRLB (noise floor)", "n_stars": int(len(cr)), "rms_x_px": float(np.sqrt(np.mean(cr**2))),
                  "rms_y_px": float(np.sqrt(np.mean(cr**2))), "rms_x_px_dof": float("nan"),
                  "rms_y_px_dof": float("nan"), "rms_arcsec": float("nan")})
-    info = {"blind_luts": blind_info, "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
+    info = {"blind_luts": blind_info, "joint_camera": joint, "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
                         "n_common": len(f["common"]), "common_hr": f["common"]} for f in per_frame]}
     return rows, info, {"fits": fits, "frames": per_frame}
 

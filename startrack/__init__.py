@@ -66,6 +66,8 @@ _LAZY = {
     "track": "attitude",
     "wahba": "attitude",
     "SolveResult": "attitude",
+    "calibrate_camera": "attitude",
+    "CameraCalibration": "attitude",
     # around them
     "crlb": "theory",
     "centroid_error": "theory",

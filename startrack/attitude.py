@@ -64,6 +64,16 @@ Fit (:func:`fit_camera`)
     `clip_floor_px`. With the camera fixed, :func:`solve_attitude` does the
     same with Wahba's problem on unit vectors.
 
+Joint camera calibration (:func:`calibrate_camera`)
+    The same model and residuals for several frames of one camera: one
+    focal length, one k1 and (optionally) a free principal point shared by
+    all frames, one attitude per frame, clipping with one pooled sigma, and
+    parameter uncertainties from the Jacobian. Its ``lens`` can be given back
+    to :func:`solve_frame` / :func:`identify` / :func:`track` (``lens=``):
+    identification through the calibrated camera, then only the attitude is
+    fitted. With a principal point off the frame centre, RA/Dec/roll are
+    those of the optical axis through it.
+
 The field of view reported is the true angle across the frame width through
 the principal point (outer pixel edges), distortion included: this is how
 tetra3 defines its FOV (its distortion model leaves the horizontal edge fixed).
@@ -103,6 +113,8 @@ __all__ = [
     "identify",
     "track",
     "fit_camera",
+    "calibrate_camera",
+    "CameraCalibration",
     "match_stars",
     "predict_catalogue",
     "false_match_probability",
@@ -532,6 +544,85 @@ def _rotvec_matrix(w):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
+def _camera_model(R0s, lens: Lens):
+    """Parameter vector -> (rotations, lens) for frames sharing one camera.
+
+    The vector is ``[w_1, ..., w_m, df, k1, dcx, dcy]``: a small rotation vector
+    per frame (camera axes, radians; ``R_j = Rodrigues(w_j) @ R0_j``), the
+    relative focal-length change (f = f0 (1 + df)), k1 itself and the shift of
+    the principal point from `lens`'s (pixels). Shared by :func:`fit_camera`
+    (one frame) and :func:`calibrate_camera` (several).
+    """
+    f0 = lens.focal_length_px
+    m = len(R0s)
+
+    def model(p):
+        Rs = [_rotvec_matrix(p[3 * j:3 * j + 3]) @ R0s[j] for j in range(m)]
+        q = p[3 * m:]
+        return Rs, lens.replace(focal_length_px=float(f0 * (1.0 + q[0])), k1=float(q[1]), cx=float(lens.cx + q[2]),
+                                cy=float(lens.cy + q[3]))
+
+    p0 = np.zeros(3 * m + 4)
+    p0[3 * m + 1] = lens.k1
+    return model, p0
+
+
+def _stacked_residuals(model, p, frames, masks):
+    """Predicted minus detected (x, y) of the masked stars of every frame, flattened (the least-squares vector)."""
+    Rs, ln = model(p)
+    return np.concatenate([(ln.project(ref[mk] @ R.T) - xy[mk]).ravel()
+                           for (xy, ref), R, mk in zip(frames, Rs, masks)])
+
+
+def _fit_frames(frames, R0s, lens: Lens, allowed, *, fit_focal: bool, fit_distortion: bool,
+                fit_principal_point: bool, clip: float, clip_floor_px: float, max_iter: int):
+    """Least squares of one camera and one attitude per frame, with iterative clipping (pooled robust sigma).
+
+    `frames` is a list of (det_xy (n_j, 2), ref (n_j, 3)); `allowed` a list of bool masks. Loops over frames
+    in Python (a handful). Returns (rotations, lens, inliers, residuals, p, free, model).
+    """
+    from scipy.optimize import least_squares
+
+    model, p = _camera_model(R0s, lens)
+    m = len(frames)
+    free = np.concatenate([np.ones(3 * m, dtype=bool),
+                           [fit_focal, fit_distortion, fit_principal_point, fit_principal_point]])
+    inl = [a.copy() for a in allowed]
+
+    def solve(masks, p_start):
+        def fun(q):
+            pp = p_start.copy()
+            pp[free] = q
+            return _stacked_residuals(model, pp, frames, masks)
+
+        n_res = 2 * sum(int(mk.sum()) for mk in masks)
+        sol = least_squares(fun, p_start[free], method="lm" if n_res >= free.sum() else "trf", x_scale="jac")
+        out = p_start.copy()
+        out[free] = sol.x
+        return out
+
+    def residuals(p):
+        Rs, ln = model(p)
+        return [xy - ln.project(ref @ R.T) for (xy, ref), R in zip(frames, Rs)]
+
+    for _ in range(max_iter):
+        n_in = sum(int(k.sum()) for k in inl)
+        if 2 * n_in < free.sum():
+            raise SolveError(f"too few stars to fit: {n_in} for {int(free.sum())} parameters")
+        p = solve(inl, p)
+        res = residuals(p)
+        norm = [np.hypot(r[:, 0], r[:, 1]) for r in res]
+        if not np.isfinite(clip):
+            break
+        sig = np.median(np.concatenate([nm[k] for nm, k in zip(norm, inl)])) / _RAYLEIGH_MEDIAN
+        new = [a & (nm <= max(clip * sig, clip_floor_px)) for a, nm in zip(allowed, norm)]
+        if min(int(k.sum()) for k in new) < 3 or all(np.array_equal(a, b) for a, b in zip(new, inl)):
+            break
+        inl = new
+    Rs, ln = model(p)
+    return Rs, ln, inl, residuals(p), p, free, model
+
+
 def fit_camera(det_xy, ref_vectors, R0, lens: Lens, *, fit_focal: bool = True, fit_distortion: bool = True,
                clip: float = 4.0, clip_floor_px: float = 0.0, max_iter: int = 10, fit_mask=None):
     """Least-squares fit of attitude, focal length and k1 to matched stars.
@@ -565,56 +656,21 @@ def fit_camera(det_xy, ref_vectors, R0, lens: Lens, *, fit_focal: bool = True, f
     inliers : ndarray of bool (n,)
     residual_px : ndarray (n, 2)
         Detected minus predicted (dx, dy), pixels.
-    """
-    from scipy.optimize import least_squares
 
+    Notes
+    -----
+    The one-frame case of :func:`calibrate_camera` (same model and residuals,
+    principal point fixed).
+    """
     det_xy = np.asarray(det_xy, dtype=float).reshape(-1, 2)
     ref = check_points("ref_vectors", ref_vectors, 3)
     n = len(det_xy)
     allowed = np.ones(n, dtype=bool) if fit_mask is None else np.asarray(fit_mask, dtype=bool)
-    f0 = lens.focal_length_px
-
-    def model(p):
-        R = _rotvec_matrix(p[:3]) @ R0
-        f = f0 * (1.0 + p[3]) if fit_focal else f0
-        k1 = p[4] if fit_distortion else lens.k1
-        return R, lens.replace(focal_length_px=float(f), k1=float(k1))
-
-    p = np.zeros(5)
-    p[4] = lens.k1
-    free = np.array([True, True, True, fit_focal, fit_distortion])
-    inl = allowed.copy()
-
-    def solve(mask, p_start):
-        def fun(q):
-            pp = p_start.copy()
-            pp[free] = q
-            R, ln = model(pp)
-            return (ln.project(ref[mask] @ R.T) - det_xy[mask]).ravel()
-
-        sol = least_squares(fun, p_start[free], method="lm" if 2 * mask.sum() >= free.sum() else "trf",
-                            x_scale="jac")
-        out = p_start.copy()
-        out[free] = sol.x
-        return out
-
-    for _ in range(max_iter):
-        if 2 * inl.sum() < free.sum():
-            raise SolveError(f"too few stars to fit: {int(inl.sum())} for {int(free.sum())} parameters")
-        p = solve(inl, p)
-        R, ln = model(p)
-        res = det_xy - ln.project(ref @ R.T)
-        norm = np.hypot(res[:, 0], res[:, 1])
-        if not np.isfinite(clip):
-            break
-        sig = np.median(norm[inl]) / _RAYLEIGH_MEDIAN
-        new = allowed & (norm <= max(clip * sig, clip_floor_px))
-        if new.sum() < 3 or np.array_equal(new, inl):
-            break
-        inl = new
-    R, ln = model(p)
-    res = det_xy - ln.project(ref @ R.T)
-    return R, ln, inl, res
+    Rs, ln, inl, res, _, _, _ = _fit_frames([(det_xy, ref)], [np.asarray(R0, dtype=float)], lens, [allowed],
+                                            fit_focal=fit_focal, fit_distortion=fit_distortion,
+                                            fit_principal_point=False, clip=clip, clip_floor_px=clip_floor_px,
+                                            max_iter=max_iter)
+    return Rs[0], ln, inl[0], res[0]
 
 
 # ---------------------------------------------------------------------------
@@ -665,6 +721,9 @@ class SolveResult:
         Attitude hypotheses tested.
     time_s : float
         Solve time, seconds.
+    ref_vectors : ndarray (n_matches, 3) or None
+        ICRS unit vectors of the matched catalogue stars, rows as `matches`
+        (what :func:`calibrate_camera` fits; not in :meth:`to_dict`).
     """
 
     solved: bool
@@ -689,6 +748,7 @@ class SolveResult:
     epoch: float = 2000.0
     n_hypotheses: int = 0
     time_s: float = 0.0
+    ref_vectors: np.ndarray | None = None
 
     def __bool__(self) -> bool:
         return bool(self.solved)
@@ -779,6 +839,19 @@ def _check_xy(xy):
     return xy
 
 
+def _check_lens(lens, shape) -> Lens:
+    """`lens` as a Lens for frames of `shape` (H, W), or ParameterError / ShapeError naming it."""
+    if not isinstance(lens, Lens):
+        raise ParameterError(f"`lens` must be an attitude.Lens (e.g. calibrate_camera(...).lens), got "
+                             f"{type(lens).__name__}")
+    check_positive("lens.focal_length_px", lens.focal_length_px)
+    for name in ("k1", "cx", "cy"):
+        check_finite(f"lens.{name}", getattr(lens, name))
+    if tuple(int(v) for v in lens.shape) != tuple(shape):
+        raise ShapeError(f"`lens` is for frames of shape {tuple(lens.shape)}, the frame has shape {tuple(shape)}")
+    return lens
+
+
 def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pred, n_det, n_trials, n_fixed,
             min_matches, false_alarm, t0, n_hyp) -> SolveResult:
     """Assemble a SolveResult from a fit."""
@@ -822,7 +895,7 @@ def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pre
         k1=lens.k1, rms_arcsec=float(np.sqrt(np.mean(ang[inl] ** 2))) if n_in else float("nan"), rms_px=rms_px,
         n_matches=n_match, n_fit=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false, matches=matches,
         rotation=R, shape=tuple(lens.shape), principal_point=(lens.cx, lens.cy), epoch=stars.epoch,
-        n_hypotheses=n_hyp, time_s=time.perf_counter() - t0,
+        n_hypotheses=n_hyp, time_s=time.perf_counter() - t0, ref_vectors=stars.vectors[ref_rows],
     )
     if not solved:
         log.info("not solved: %s", reason)
@@ -832,8 +905,8 @@ def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pre
 # ---------------------------------------------------------------------------
 # tracking
 # ---------------------------------------------------------------------------
-def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1: float = 0.0, principal_point=None,
-          stars: ReferenceStars | None = None, mag_limit: float = 6.5, epoch=None, match_radius_px: float = 3.0,
+def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1=None, principal_point=None,
+          lens: Lens | None = None, stars: ReferenceStars | None = None, mag_limit: float = 6.5, epoch=None, match_radius_px: float = 3.0,
           iterations: int = 4, fit_focal: bool = True, fit_distortion=None, min_focal: int = 5,
           min_distortion: int = 8, clip: float = 4.0, clip_floor_px: float = 0.5, min_matches: int = 6,
           false_alarm: float = 1e-6, fit_mask=None, _n_trials: int = 1, _n_fixed: int = 0, _n_hyp: int = 0,
@@ -849,11 +922,17 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1: float 
     attitude : ndarray (3, 3), quaternion or (ra_deg, dec_deg, roll_deg)
         Approximate attitude (see :func:`startrack.camera.as_attitude_matrix`).
     fov_deg, focal_length_px : float
-        The camera: horizontal field of view (degrees) or focal length (px); one is required.
+        The camera: horizontal field of view (degrees) or focal length (px); one is required
+        unless `lens` is given.
     k1 : float, optional
-        Starting radial distortion (OpenCV k1).
+        Starting radial distortion (OpenCV k1); default 0.
     principal_point : (float, float), optional
         Default the frame centre.
+    lens : Lens, optional
+        A fixed camera (focal length, k1, principal point), e.g.
+        ``calibrate_camera(...).lens``: it is used as is and only the attitude
+        is fitted. Excludes `fov_deg`, `focal_length_px`, `k1` and
+        `principal_point`.
     stars : ReferenceStars, optional
         Default :func:`reference_stars` (BSC, `mag_limit`, `epoch`).
     match_radius_px : float, optional
@@ -885,16 +964,24 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1: float 
     h, w = check_frame_shape("shape", shape)
     xy = _check_xy(xy)
     R = as_attitude_matrix(attitude)
-    if focal_length_px is None:
+    if lens is not None:
+        given = [n for n, v in (("fov_deg", fov_deg), ("focal_length_px", focal_length_px), ("k1", k1),
+                                ("principal_point", principal_point)) if v is not None]
+        if given:
+            raise ParameterError(f"`lens` fixes the camera: do not also give {', '.join(f'`{g}`' for g in given)}")
+        lens = _check_lens(lens, (h, w))
+        fit_focal, fit_distortion = False, False
+    elif focal_length_px is None:
         if fov_deg is None:
-            raise ParameterError("give `fov_deg` or `focal_length_px`, got neither")
+            raise ParameterError("give `fov_deg`, `focal_length_px` or `lens`, got none")
         check_positive("fov_deg", fov_deg)
         lens = Lens.from_fov(fov_deg, (h, w))
     else:
         check_positive("focal_length_px", focal_length_px)
         lens = Lens(float(focal_length_px), 0.0, (w - 1) / 2.0, (h - 1) / 2.0, (h, w))
-    check_finite("k1", k1)
-    lens = lens.replace(k1=float(k1))
+    if k1 is not None:
+        check_finite("k1", k1)
+        lens = lens.replace(k1=float(k1))
     if principal_point is not None:
         cx, cy = (float(v) for v in principal_point)
         lens = lens.replace(cx=cx, cy=cy)
@@ -944,7 +1031,7 @@ def _triangle_order(n):
     return sorted(itertools.combinations(range(n), 3), key=lambda t: (t[2], t[1], t[0]))
 
 
-def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, mag_limit: float = 6.5,
+def identify(xy, shape, fov_deg=None, *, lens: Lens | None = None, stars: ReferenceStars | None = None, mag_limit: float = 6.5,
              epoch=None, n_brightest: int = 12, fov_tolerance: float = 0.01, centroid_tolerance_px: float = 1.0,
              match_radius_px: float = 3.0, min_matches: int = 6, false_alarm: float = 1e-6,
              max_candidates: int = 500, min_side_px: float = 20.0, refine: bool = True, fit_mask=None,
@@ -960,6 +1047,13 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         Frame shape (H, W).
     fov_deg : float
         Nominal horizontal field of view, degrees (outer pixel edges).
+        May be None when `lens` is given.
+    lens : Lens, optional
+        A calibrated camera (e.g. ``calibrate_camera(...).lens``): the
+        detections are unprojected through it (distortion and principal point
+        included), and the refinement fits the attitude only (see
+        :func:`track`). If `fov_deg` is given too, the two must agree within
+        `fov_tolerance`.
     stars : ReferenceStars, optional
         Default :func:`reference_stars` (BSC to `mag_limit` at `epoch`).
     mag_limit : float, optional
@@ -1008,6 +1102,12 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
     t0 = time.perf_counter()
     h, w = check_frame_shape("shape", shape)
     xy = _check_xy(xy)
+    if lens is not None:
+        lens = _check_lens(lens, (h, w))
+        if fov_deg is None:
+            fov_deg = lens.fov_deg()
+    elif fov_deg is None:
+        raise ParameterError("give `fov_deg` (nominal field of view, degrees) or a calibrated `lens`, got neither")
     check_positive("fov_deg", fov_deg)
     if fov_deg >= 120:
         raise ParameterError(f"`fov_deg` must be < 120 (a narrow-field pinhole camera), got {fov_deg!r}")
@@ -1021,6 +1121,9 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         raise ParameterError(f"`min_matches` must be an integer >= 4, got {min_matches!r}")
     if int(n_brightest) != n_brightest or n_brightest < 3:
         raise ParameterError(f"`n_brightest` must be an integer >= 3, got {n_brightest!r}")
+    if lens is not None and abs(lens.fov_deg() / fov_deg - 1.0) > fov_tolerance:
+        raise ParameterError(f"`lens` has a field of view of {lens.fov_deg():.4f} deg, `fov_deg`={fov_deg!r} differs "
+                             f"by more than `fov_tolerance`={fov_tolerance!r}")
     if stars is None:
         stars = reference_stars(mag_limit=mag_limit, epoch=epoch)
     good = np.all(np.isfinite(xy), axis=1)
@@ -1033,9 +1136,12 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
                            f"`min_matches`={min_matches})", **base)
     if n_det < min_matches:
         return _not_solved(f"only {n_det} stars detected; at least `min_matches`={min_matches} are needed", **base)
-    lens0 = Lens.from_fov(fov_deg, (h, w))
+    fixed = lens is not None
+    lens0 = lens if fixed else Lens.from_fov(fov_deg, (h, w))
     f0 = lens0.focal_length_px
     det_v = lens0.unproject(det_xy)
+    # undistorted normalised coordinates (u, v) of the detections
+    det_uv = det_v[:, :2] / det_v[:, 2:] if fixed else (det_xy - [lens0.cx, lens0.cy]) / f0
     max_angle = 2.0 * lens0.half_diagonal() * (1.0 + fov_tolerance) + 4.0 * centroid_tolerance_px / f0
     table = _starid.pair_table(stars.vectors, max_angle)
     abs_tol = np.sqrt(2.0) * centroid_tolerance_px / f0
@@ -1057,13 +1163,13 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         if len(triples) == 0:
             continue
         # Wahba for all candidates at once, the triangle rescaled by each candidate's scale factor
-        uv = (det_xy[list(tri)] - [lens0.cx, lens0.cy]) / f0
+        uv = det_uv[list(tri)]
         body = np.concatenate([uv[None] * scale[:, None, None], np.ones((len(scale), 3, 1))], axis=2)
         body /= np.linalg.norm(body, axis=2, keepdims=True)
         R_all = _wahba_batch(body, cat_v[triples])
         # pyramid check, vectorised over candidates: how many of the 3 n_brightest brightest detections
         # land on a catalogue star; a candidate needs a fourth star beyond its own triangle to be verified
-        uv_b = (det_xy[:n_check] - [lens0.cx, lens0.cy]) / f0
+        uv_b = det_uv[:n_check]
         vb = np.concatenate([uv_b[None] * scale[:, None, None], np.ones((len(scale), n_check, 1))], axis=2)
         vb /= np.linalg.norm(vb, axis=2, keepdims=True)
         sky = np.einsum("mji,mnj->mni", R_all, vb)  # R^T b for each candidate m, detection n
@@ -1076,7 +1182,7 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
         n_hyp_done = n_hyp
         for m in np.flatnonzero(n_bright >= 4):
             n_hyp = n_hyp_done + m + 1
-            lens = lens0.replace(focal_length_px=f0 / scale[m])
+            lens = lens0 if fixed else lens0.replace(focal_length_px=f0 / scale[m])
             R = R_all[m]
             rows, pred = _predict(stars, R, lens)
             pi, dj, _ = match_stars(pred, det_xy, match_radius_px, det_tree=tree)
@@ -1104,8 +1210,9 @@ def identify(xy, shape, fov_deg: float, *, stars: ReferenceStars | None = None, 
                 mask = None if fit_mask is None else np.asarray(fit_mask, dtype=bool)
                 kw = dict(match_radius_px=match_radius_px, min_matches=min_matches, false_alarm=false_alarm)
                 kw.update(track_kw)
-                return track(xy, (h, w), R, focal_length_px=lens.focal_length_px, stars=stars, fit_mask=mask,
-                             _n_trials=n_hyp, _n_fixed=3, _n_hyp=n_hyp, _t0=t0, **kw)
+                cam = dict(lens=lens) if fixed else dict(focal_length_px=lens.focal_length_px)
+                return track(xy, (h, w), R, stars=stars, fit_mask=mask, _n_trials=n_hyp, _n_fixed=3, _n_hyp=n_hyp,
+                             _t0=t0, **cam, **kw)
         n_hyp = n_hyp_done + len(triples)
     if n_hyp == 0:
         reason = (f"no triangle of the {nb} brightest detections matches the catalogue (V <= {stars.mag_limit:g}) "
@@ -1133,7 +1240,7 @@ def _default_fit_exclude():
     return int(Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL | BAD)
 
 
-def solve_stars(stars: Table, shape, fov_deg: float, *, max_stars: int = 200, fit_exclude=None,
+def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_exclude=None,
                 **kwargs) -> SolveResult:
     """Lost-in-space solve from a star table (the output of :func:`startrack.pipeline.process_frame`).
 
@@ -1145,7 +1252,7 @@ def solve_stars(stars: Table, shape, fov_deg: float, *, max_stars: int = 200, fi
     shape : (int, int)
         Frame shape (H, W).
     fov_deg : float
-        Nominal horizontal field of view, degrees.
+        Nominal horizontal field of view, degrees (None with a calibrated ``lens=``, see :func:`identify`).
     max_stars : int, optional
         Use at most this many of the brightest stars.
     fit_exclude : int, optional
@@ -1181,7 +1288,7 @@ def solve_stars(stars: Table, shape, fov_deg: float, *, max_stars: int = 200, fi
     return res
 
 
-def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_psf=None, threshold: float = 5.0,
+def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf=None, threshold: float = 5.0,
                 background: str = "local", epoch=None, saturation=None, process_kw=None, elliptical_psf: bool = False,
                 **kwargs):
     """Detect, centroid and solve a frame: :func:`startrack.pipeline.process_frame` then :func:`solve_stars`.
@@ -1191,7 +1298,9 @@ def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_p
     frame : ndarray (H, W)
         The frame (see :mod:`startrack.realframe` to read real ones).
     fov_deg : float
-        Nominal horizontal field of view, degrees.
+        Nominal horizontal field of view, degrees. May be None when a
+        calibrated camera is given as ``lens=`` (passed to :func:`identify`:
+        identification through it, then only the attitude is fitted).
     estimator, roi, sigma_psf, threshold, background :
         Passed to ``process_frame``. ``sigma_psf="auto"`` estimates it from
         the frame (:func:`startrack.psf_fit.estimate_sigma`): the geometric
@@ -1206,7 +1315,7 @@ def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_p
     process_kw : dict, optional
         More ``process_frame`` settings.
     **kwargs
-        Passed to :func:`identify`.
+        Passed to :func:`identify` (``lens``, ``mag_limit``, ``min_matches``, ...).
 
     Returns
     -------
@@ -1234,3 +1343,300 @@ def solve_frame(frame, fov_deg: float, *, estimator="cog", roi: int = 5, sigma_p
     stars = process_frame(frame, estimator=estimator, roi=roi, threshold=threshold, background=background, **pk)
     res = solve_stars(stars, frame.shape, fov_deg, epoch=epoch, **kwargs)
     return res, stars
+
+
+# ---------------------------------------------------------------------------
+# joint camera calibration from several frames
+# ---------------------------------------------------------------------------
+#: finite-difference steps for the covariance: rotation (rad), df (relative), k1, principal point (px)
+_COV_STEPS = (1e-6, 1e-6, 1e-4, 1e-2)
+
+
+@dataclasses.dataclass
+class CameraCalibration:
+    """One camera fitted to several frames (:func:`calibrate_camera`).
+
+    Attributes
+    ----------
+    lens : Lens
+        The common camera: focal length, k1, principal point (cx, cy), shape.
+    sigma : dict
+        1-sigma uncertainties of ``focal_length_px`` (px), ``k1``, ``cx``,
+        ``cy`` (px) and ``fov_deg``, from the Jacobian at the solution
+        (covariance s^2 (J^T J)^-1, s^2 the residual variance per degree of
+        freedom); 0 for parameters held fixed.
+    correlation : ndarray (4, 4)
+        Correlation matrix of (f, k1, cx, cy); NaN rows for fixed ones.
+    rotations : list of ndarray (3, 3)
+        Attitude matrix per frame, ``v_cam = R @ v_icrs``.
+    attitudes_deg : ndarray (m, 3)
+        RA, Dec, roll per frame (tetra3 convention), degrees.
+    attitude_sigma_arcsec : ndarray (m, 3)
+        1-sigma of the rotation about the camera x, y (cross-boresight) and
+        z (roll) axes per frame, arcsec.
+    residuals : list of ndarray (n_j, 2)
+        Detected minus predicted (dx, dy) of every input star, pixels.
+    inliers : list of ndarray of bool (n_j,)
+        Stars kept in the final fit.
+    rms_px : ndarray (m, 2)
+        Per-frame RMS residual per axis (x, y) of the inliers, pixels.
+    rms_arcsec : ndarray (m,)
+        Per-frame RMS angular residual of the inliers, arcsec.
+    pooled_rms_px : ndarray (2,)
+        RMS per axis over all frames' inliers, pixels.
+    pooled_rms_px_dof : ndarray (2,)
+        The same scaled by sqrt(2n / (2n - n_params)) for the fitted parameters.
+    pooled_rms_arcsec : float
+        RMS angular residual over all frames' inliers, arcsec.
+    n_fit : ndarray of int (m,)
+        Inliers per frame.
+    n_params : int
+        Parameters fitted (3 per frame plus the free camera terms).
+    """
+
+    lens: Lens
+    sigma: dict
+    correlation: np.ndarray
+    rotations: list
+    attitudes_deg: np.ndarray
+    attitude_sigma_arcsec: np.ndarray
+    residuals: list
+    inliers: list
+    rms_px: np.ndarray
+    rms_arcsec: np.ndarray
+    pooled_rms_px: np.ndarray
+    pooled_rms_px_dof: np.ndarray
+    pooled_rms_arcsec: float
+    n_fit: np.ndarray
+    n_params: int
+
+    @property
+    def fov_deg(self) -> float:
+        """True horizontal field of view of the fitted lens, degrees (see :meth:`Lens.fov_deg`)."""
+        return self.lens.fov_deg()
+
+    def to_dict(self) -> dict:
+        """Plain Python types for ``json.dumps``."""
+        ln = self.lens
+        return {
+            "focal_length_px": float(ln.focal_length_px), "k1": float(ln.k1),
+            "principal_point": [float(ln.cx), float(ln.cy)], "shape": [int(v) for v in ln.shape],
+            "fov_deg": float(self.fov_deg), "sigma": {k: float(v) for k, v in self.sigma.items()},
+            "correlation": np.where(np.isfinite(self.correlation), self.correlation, 0.0).tolist(),
+            "frames": [
+                {"ra_deg": float(a[0]), "dec_deg": float(a[1]), "roll_deg": float(a[2]),
+                 "attitude_sigma_arcsec": [float(v) for v in s], "rms_px": [float(v) for v in r],
+                 "rms_arcsec": float(ra), "n_stars": int(len(i)), "n_fit": int(nf),
+                 "rotation": np.asarray(R).tolist()}
+                for a, s, r, ra, i, nf, R in zip(self.attitudes_deg, self.attitude_sigma_arcsec, self.rms_px,
+                                                 self.rms_arcsec, self.inliers, self.n_fit, self.rotations)],
+            "pooled_rms_px": [float(v) for v in self.pooled_rms_px],
+            "pooled_rms_px_dof": [float(v) for v in self.pooled_rms_px_dof],
+            "pooled_rms_arcsec": float(self.pooled_rms_arcsec), "n_params": int(self.n_params),
+        }
+
+
+def _calibration_frame(i, item, stars):
+    """(det_xy, ref_vectors, R0 or None, lens or None) of one input of :func:`calibrate_camera`."""
+    name = f"`frames`[{i}]"
+    if isinstance(item, SolveResult):
+        if not item.solved:
+            raise ParameterError(f"{name} is not solved ({item.reason}): pass solved frames only")
+        m = item.matches
+        keep = np.asarray(m["inlier"], dtype=bool)
+        xy = np.column_stack([m["x"], m["y"]]).astype(float)[keep]
+        if item.ref_vectors is not None:
+            ref = np.asarray(item.ref_vectors, dtype=float)[keep]
+        else:  # a result built by hand: look the stars up by id
+            st = reference_stars(epoch=item.epoch) if stars is None else stars
+            row = {int(h): j for j, h in enumerate(st.ids)}
+            ids = np.asarray(m["cat_id"])[keep]
+            missing = [int(c) for c in ids if int(c) not in row]
+            if missing:
+                raise ParameterError(f"{name}: catalogue ids {missing[:5]} are not in `stars`")
+            ref = st.vectors[[row[int(c)] for c in ids]]
+        return xy, ref, np.asarray(item.rotation, dtype=float), item.lens
+    if not isinstance(item, (tuple, list)) or len(item) not in (2, 3):
+        raise ParameterError(f"{name} must be a solved SolveResult or a tuple (xy (n, 2), ref_vectors (n, 3)"
+                             f"[, R0 (3, 3)]), got {type(item).__name__}")
+    xy = check_points(f"frames[{i}] xy", item[0], 2)
+    ref = check_points(f"frames[{i}] ref_vectors", item[1], 3)
+    if len(xy) != len(ref):
+        raise ShapeError(f"{name}: xy has {len(xy)} rows, ref_vectors {len(ref)}")
+    check_finite(f"frames[{i}] xy", xy)
+    check_finite(f"frames[{i}] ref_vectors", ref)
+    R0 = None
+    if len(item) == 3:
+        R0 = np.asarray(item[2], dtype=float)
+        if R0.shape != (3, 3):
+            raise ShapeError(f"{name}: R0 must be (3, 3), got {R0.shape}")
+    return xy, ref / np.linalg.norm(ref, axis=1, keepdims=True), R0, None
+
+
+def calibrate_camera(frames, shape=None, *, lens: Lens | None = None, fov_deg=None, fit_principal_point: bool = True,
+                     fit_distortion: bool = True, clip: float = 4.0, clip_floor_px: float = 0.5,
+                     max_iter: int = 10, min_stars: int = 5, stars: ReferenceStars | None = None) -> CameraCalibration:
+    """One camera (focal length, k1, principal point) and one attitude per frame, fitted to several frames.
+
+    A bundle adjustment over the matched star pairs of frames taken with one
+    camera: the same model and residuals as :func:`fit_camera` (pinhole +
+    OpenCV k1, :class:`Lens`), with the focal length, k1 and optionally the
+    principal point shared by all frames. With 12-20 stars per frame k1 and
+    f are poorly determined frame by frame (and the principal point not at
+    all); pooled, they are pinned down. The result's ``lens`` can be reused
+    with ``solve_frame(..., lens=cal.lens)`` / ``track(..., lens=...)``.
+
+    Parameters
+    ----------
+    frames : sequence of SolveResult or of tuples
+        Per frame either a solved :class:`SolveResult` (its inlier matches
+        and attitude are used; its lens is a starting value), or a tuple
+        ``(xy, ref_vectors)`` / ``(xy, ref_vectors, R0)``: detected (x, y)
+        (n, 2) px, catalogue ICRS unit vectors (n, 3) and a starting
+        attitude (3, 3) (default: Wahba on the starting lens). At least 2.
+    shape : (int, int), optional
+        Frame shape (H, W); default that of the results.
+    lens : Lens, optional
+        Starting camera. Default: the median focal length and k1 of the
+        results with the principal point at the frame centre; with tuples
+        only, from `fov_deg`.
+    fov_deg : float, optional
+        Nominal horizontal field of view for the starting camera (tuples
+        without `lens`).
+    fit_principal_point : bool, optional
+        Free the principal point (cx, cy) (default True); else it stays at
+        the starting lens's.
+    fit_distortion : bool, optional
+        Free k1 (default True).
+    clip : float, optional
+        Reject stars whose residual norm exceeds `clip` times the robust
+        per-axis sigma pooled over the frames (median norm / 1.1774);
+        ``inf`` keeps every star. Default 4.
+    clip_floor_px : float, optional
+        Never reject a residual below this, pixels; default 0.5.
+    max_iter : int, optional
+        Largest number of reject-and-refit rounds.
+    min_stars : int, optional
+        Fewest stars per frame (default 5, at least 3).
+    stars : ReferenceStars, optional
+        Catalogue to look up results that carry no ``ref_vectors``.
+
+    Returns
+    -------
+    CameraCalibration
+
+    Raises
+    ------
+    ParameterError
+        Fewer than 2 frames, a frame not solved or with fewer than
+        `min_stars` stars, results of different frame shapes, no starting
+        camera.
+    SolveError
+        Too few stars left for the parameters after clipping.
+
+    Notes
+    -----
+    Parameters: a rotation vector per frame (3 m), f, k1, cx, cy; Levenberg-
+    Marquardt (:func:`scipy.optimize.least_squares`) on the pixel residuals,
+    clipping as in :func:`fit_camera` but with one sigma for all frames (a
+    frame must keep 3 stars). Uncertainties from the central-difference
+    Jacobian at the solution; they assume white, equal per-axis errors.
+    A shift of the principal point is nearly a rotation of every frame; it
+    is told apart by the projection's curvature and the distortion, so its
+    uncertainty is a few px for ~15 stars per frame at 0.05 px.
+    """
+    if isinstance(frames, (SolveResult, np.ndarray)) or not hasattr(frames, "__len__"):
+        raise ParameterError(f"`frames` must be a sequence of solved frames, got {type(frames).__name__}")
+    if len(frames) < 2:
+        raise ParameterError(f"`frames` must hold at least 2 frames of one camera, got {len(frames)}")
+    if int(min_stars) != min_stars or min_stars < 3:
+        raise ParameterError(f"`min_stars` must be an integer >= 3, got {min_stars!r}")
+    check_positive("clip", clip, allow_inf=True)
+    check_nonnegative("clip_floor_px", clip_floor_px)
+    items = [_calibration_frame(i, f, stars) for i, f in enumerate(frames)]
+    shapes = {tuple(int(v) for v in it[3].shape) for it in items if it[3] is not None}
+    if shape is None:
+        if not shapes:
+            raise ParameterError("give `shape` (H, W): the frames are matched pairs without a frame shape")
+        if len(shapes) > 1:
+            raise ParameterError(f"`frames` come from frames of different shapes {sorted(shapes)}: one camera only")
+        shape = shapes.pop()
+    h, w = check_frame_shape("shape", shape)
+    if shapes and shapes != {(h, w)}:
+        raise ParameterError(f"`shape`={(h, w)} differs from the results' frame shape(s) {sorted(shapes)}")
+    for i, (xy, _, _, _) in enumerate(items):
+        if len(xy) < min_stars:
+            raise ParameterError(f"`frames`[{i}] has {len(xy)} matched stars; each frame needs at least "
+                                 f"`min_stars`={min_stars}")
+    if lens is not None:
+        lens0 = _check_lens(lens, (h, w))
+    elif any(it[3] is not None for it in items):
+        lenses = [it[3] for it in items if it[3] is not None]
+        lens0 = Lens(float(np.median([ln.focal_length_px for ln in lenses])),
+                     float(np.median([ln.k1 for ln in lenses])), (w - 1) / 2.0, (h - 1) / 2.0, (h, w))
+    elif fov_deg is not None:
+        check_positive("fov_deg", fov_deg)
+        lens0 = Lens.from_fov(fov_deg, (h, w))
+    else:
+        raise ParameterError("give a starting `lens` or `fov_deg`: the frames are matched pairs without a camera")
+    R0s = []
+    for xy, ref, R0, _ in items:
+        if R0 is None:
+            R0, _, _ = solve_attitude(lens0.unproject(xy), ref)
+        R0s.append(R0)
+    data = [(xy, ref) for xy, ref, _, _ in items]
+    allowed = [np.ones(len(xy), dtype=bool) for xy, _ in data]
+    Rs, ln, inl, res, p, free, model = _fit_frames(
+        data, R0s, lens0, allowed, fit_focal=True, fit_distortion=fit_distortion,
+        fit_principal_point=fit_principal_point, clip=clip, clip_floor_px=clip_floor_px, max_iter=max_iter)
+    m = len(data)
+    # covariance from a central-difference Jacobian on the inliers at the solution
+    steps = np.concatenate([np.full(3 * m, _COV_STEPS[0]), [_COV_STEPS[1], _COV_STEPS[2], _COV_STEPS[3],
+                                                            _COV_STEPS[3]]])
+    idx = np.flatnonzero(free)
+    J = np.empty((2 * sum(int(k.sum()) for k in inl), len(idx)))
+    for c, k in enumerate(idx):  # one column per parameter
+        dp = np.zeros_like(p)
+        dp[k] = steps[k]
+        J[:, c] = (_stacked_residuals(model, p + dp, data, inl) - _stacked_residuals(model, p - dp, data, inl)) / (
+            2 * steps[k])
+    r = _stacked_residuals(model, p, data, inl)
+    dof = len(r) - len(idx)
+    s2 = float(r @ r) / dof if dof > 0 else float("nan")
+    cov_free = np.linalg.pinv(J.T @ J) * s2
+    cov = np.full((len(p), len(p)), np.nan)
+    cov[np.ix_(idx, idx)] = cov_free
+    lcov = cov[3 * m:, 3 * m:].copy()
+    lcov[0, :] *= lens0.focal_length_px  # df -> f in px
+    lcov[:, 0] *= lens0.focal_length_px
+    sd = np.sqrt(np.diag(lcov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = lcov / np.outer(sd, sd)
+    sd = np.where(np.isfinite(sd), sd, 0.0)
+    # FOV uncertainty from its gradient with respect to (f, k1) (the principal point barely moves it)
+    g = np.array([(ln.replace(focal_length_px=ln.focal_length_px + 1e-3).fov_deg() - ln.fov_deg()) / 1e-3,
+                  (ln.replace(k1=ln.k1 + 1e-5).fov_deg() - ln.fov_deg()) / 1e-5])
+    c2 = np.nan_to_num(lcov[:2, :2])
+    sigma = {"focal_length_px": float(sd[0]), "k1": float(sd[1]), "cx": float(sd[2]), "cy": float(sd[3]),
+             "fov_deg": float(np.sqrt(max(g @ c2 @ g, 0.0)))}
+    att_sd = np.sqrt(np.diag(cov)[:3 * m]).reshape(m, 3) / ARCSEC
+    rms_px, rms_as, angs = [], [], []
+    for (xy, ref), R, r_j, k in zip(data, Rs, res, inl):
+        rms_px.append(np.sqrt(np.mean(r_j[k] ** 2, axis=0)))
+        ang = _starid.separation(ln.unproject(xy[k]), ref[k] @ R.T) / ARCSEC
+        angs.append(ang)
+        rms_as.append(float(np.sqrt(np.mean(ang**2))))
+    pooled = np.concatenate([r_j[k] for r_j, k in zip(res, inl)])
+    n = len(pooled)
+    n_params = int(free.sum())
+    pooled_rms = np.sqrt(np.mean(pooled**2, axis=0))
+    log.info("camera calibration from %d frames: f %.2f +- %.2f px, k1 %.4f +- %.4f, principal point (%.1f, %.1f)",
+             m, ln.focal_length_px, sigma["focal_length_px"], ln.k1, sigma["k1"], ln.cx, ln.cy)
+    return CameraCalibration(
+        lens=ln, sigma=sigma, correlation=corr, rotations=Rs,
+        attitudes_deg=np.array([radecroll_from_matrix(R) for R in Rs]), attitude_sigma_arcsec=att_sd,
+        residuals=res, inliers=inl, rms_px=np.array(rms_px), rms_arcsec=np.array(rms_as),
+        pooled_rms_px=pooled_rms, pooled_rms_px_dof=pooled_rms * np.sqrt(2 * n / max(2 * n - n_params, 1)),
+        pooled_rms_arcsec=float(np.sqrt(np.mean(np.concatenate(angs) ** 2))),
+        n_fit=np.array([int(k.sum()) for k in inl]), n_params=n_params,
+    )

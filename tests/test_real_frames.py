@@ -233,3 +233,75 @@ def test_proper_motion_is_applied(frames):
     i = int(np.flatnonzero(s2000.ids == 5340)[0])  # Arcturus: 2.28"/yr total proper motion
     assert moved[i] == pytest.approx(2.275 * 19.574, rel=0.01)
     assert np.median(moved) > 0.5
+
+
+# -- joint camera calibration of the four frames (one camera, one session) ----------------------------------
+@pytest.fixture(scope="module")
+def calibration(solutions):
+    return A.calibrate_camera([solutions[k][0] for k in TETRA3])
+
+
+def test_joint_calibration_of_the_four_frames(solutions, calibration):
+    cal = calibration
+    results = [solutions[k][0] for k in TETRA3]
+    # every per-frame inlier stays in the joint fit (65 stars), 4 x 3 + 4 parameters
+    assert list(cal.n_fit) == [r.n_fit for r in results] and cal.n_params == 16
+    # the pooled residual is not worse than the per-frame fits' (20 parameters) on the same stars, per axis
+    pf = np.concatenate([np.column_stack([r.matches["dx_px"], r.matches["dy_px"]])[np.asarray(r.matches["inlier"])]
+                         for r in results])
+    assert np.all(cal.pooled_rms_px <= np.sqrt(np.mean(pf**2, axis=0)))
+    # k1 pinned down: the per-frame k1 scatter 0.06-0.12; the joint one lies inside, with sigma < 0.02
+    k1s = [r.k1 for r in results]
+    assert min(k1s) < cal.lens.k1 < max(k1s) and cal.sigma["k1"] < 0.02
+    # the principal point: off the centre by several px (notes/issue8.md: (519, 388) from mle 5x5 over the same
+    # frames), known to a few px
+    assert cal.sigma["cx"] < 5 and cal.sigma["cy"] < 5
+    assert abs(cal.lens.cx - 519.0) < 3 * cal.sigma["cx"] and abs(cal.lens.cy - 388.0) < 3 * cal.sigma["cy"]
+    # the FOV agrees with the per-frame ones (and the published 11.421-11.425 deg)
+    assert cal.fov_deg == pytest.approx(np.mean([r.fov_deg for r in results]), rel=3e-4)
+
+
+def test_joint_calibration_is_consistent_between_subsets(solutions, calibration):
+    # leave one frame out: k1 and the principal point of each 3-frame fit agree with the 4-frame fit
+    keys = list(TETRA3)
+    for drop in keys:
+        sub = A.calibrate_camera([solutions[k][0] for k in keys if k != drop])
+        for name in ("k1", "cx", "cy"):
+            d = getattr(sub.lens, name) - getattr(calibration.lens, name)
+            assert abs(d) < 3 * sub.sigma[name], (drop, name, d, sub.sigma[name])
+
+
+def test_solving_with_the_calibrated_camera(frames, solutions, calibration):
+    # lost in space through the fixed joint camera: same stars, only the attitude is fitted; the residual of each
+    # frame equals the joint fit's (same model, the attitude was the only per-frame freedom)
+    for j, (k, f) in enumerate(frames.items()):
+        res, _ = A.solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation, lens=calibration.lens)
+        assert res.solved, (k, res.reason)
+        assert res.focal_length_px == calibration.lens.focal_length_px
+        assert res.principal_point == (calibration.lens.cx, calibration.lens.cy)
+        assert res.n_fit >= solutions[k][0].n_fit - 1
+        if res.n_fit == calibration.n_fit[j]:
+            assert res.rms_px == pytest.approx(tuple(calibration.rms_px[j]), abs=2e-3)
+        # the boresight moved with the principal point: about |pp - centre| x plate scale (40.3"/px)
+        shift = np.hypot(calibration.lens.cx - 511.5, calibration.lens.cy - 383.5) * 40.3
+        sep = A._starid.separation(res.rotation[2], solutions[k][0].rotation[2]) / A.ARCSEC
+        assert sep == pytest.approx(shift, rel=0.15)
+
+
+def test_cli_calibrate(real_dir, capsys):
+    from startrack.cli import main
+
+    paths = [str(real_dir / v) for v in TETRA3.values()]
+    rc = main(["solve", *paths, "--fov-deg", "11.4", "--calibrate", "--json", "-"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and len(out["results"]) == 4 and all(r["solved"] for r in out["results"])
+    cal = out["calibration"]
+    assert cal["frames_used"] == paths and len(cal["frames"]) == 4
+    assert 515 < cal["principal_point"][0] < 526 and 0.05 < cal["k1"] < 0.14
+    assert cal["sigma"]["k1"] > 0 and cal["n_params"] == 16
+    rc = main(["solve", *paths[:2], "--fov-deg", "11.4", "--calibrate", "--fixed-principal-point", "--max-rows", "0"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "joint camera calibration from 2 frames (8 parameters" in text
+    assert "principal point  (511.50 +- 0.00, 383.50 +- 0.00)" in text
+    assert main(["solve", paths[0], "--fov-deg", "11.4", "--calibrate"]) == 2
+    assert "`--calibrate` needs at least 2" in capsys.readouterr().err

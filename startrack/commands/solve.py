@@ -5,16 +5,24 @@ Examples::
     startrack solve frame.tiff --fov-deg 11.4
     startrack solve frame.tiff --fov-deg 11.4 --estimator cog_lut --roi 3 --sigma-psf auto --json -
     startrack solve frame.tiff --fov-deg 11.4 --overlay solved.png
+    startrack solve a.tiff b.tiff c.tiff d.tiff --fov-deg 11.4 --calibrate
 
-Exit code 0 when solved, 1 when the frame could not be solved (the reason is
-printed), 2 on bad input. No science here: :func:`startrack.realframe.read_real_frame`,
-:func:`startrack.attitude.solve_frame` do the work.
+Several frames are solved one by one; ``--calibrate`` then fits one camera
+(focal length, k1, principal point) to all of them
+(:func:`startrack.attitude.calibrate_camera`) and prints it.
+
+Exit code 0 when solved (every frame), 1 when a frame could not be solved (the
+reason is printed; with ``--calibrate``, when fewer than 2 frames solved), 2 on
+bad input. No science here: :func:`startrack.realframe.read_real_frame`,
+:func:`startrack.attitude.solve_frame` and :func:`startrack.attitude.calibrate_camera`
+do the work.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 __all__ = ["register"]
 
@@ -27,9 +35,12 @@ def register(subparsers) -> None:
         description="Detect and centroid the stars of FRAME, identify them against the Yale Bright Star "
         "Catalogue from the nominal field of view alone, and fit attitude, focal length and one radial "
         "distortion term. Prints RA, Dec, roll (tetra3 convention: roll is the angle of celestial north from "
-        "image up, counter-clockwise), the field of view, RMS residuals and per-star residuals.",
+        "image up, counter-clockwise), the field of view, RMS residuals and per-star residuals. With several "
+        "frames of one camera and --calibrate, also fit one focal length, k1 and principal point to all of them.",
     )
-    p.add_argument("frame", metavar="FRAME", help="frame file (PNG, TIFF, FITS; 8/16-bit, 12-bit shifted, RGB(A))")
+    p.add_argument("frames", nargs="+", metavar="FRAME",
+                   help="frame file(s) (PNG, TIFF, FITS; 8/16-bit, 12-bit shifted, RGB(A)); several frames of one "
+                        "camera with --calibrate")
     p.add_argument("--fov-deg", type=float, required=True, metavar="D",
                    help="nominal horizontal field of view, degrees (outer pixel edges)")
     p.add_argument("--fov-tolerance", type=float, default=0.01, metavar="F",
@@ -60,6 +71,11 @@ def register(subparsers) -> None:
     p.add_argument("--overlay", default=None, metavar="PNG",
                    help="write a picture of the frame with detections and matched catalogue stars")
     p.add_argument("--max-rows", type=int, default=40, metavar="N", help="per-star rows printed (default 40)")
+    p.add_argument("--calibrate", action="store_true",
+                   help="after solving the frames (at least 2, one camera), fit one focal length, k1 and principal "
+                        "point to all of them, one attitude per frame, and print the calibration")
+    p.add_argument("--fixed-principal-point", action="store_true",
+                   help="with --calibrate: keep the principal point at the frame centre")
     p.set_defaults(func=_cmd_solve)
 
 
@@ -77,12 +93,11 @@ def _sigma(value):
     return parts[0] if len(parts) == 1 else tuple(parts)
 
 
-def _cmd_solve(args) -> int:
+def _solve_one(path, args):
     from ..attitude import solve_frame
     from ..realframe import read_real_frame
-    from ..table import atomic_write_text
 
-    rf = read_real_frame(args.frame, saturation=args.saturation)
+    rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch
     res, stars = solve_frame(
         rf.data,
@@ -106,17 +121,89 @@ def _cmd_solve(args) -> int:
     out["settings"] = {"estimator": args.estimator, "roi": args.roi, "sigma_psf": stars.meta.get("sigma_psf"),
                        "background": args.background, "threshold": args.threshold, "fov_deg_nominal": args.fov_deg,
                        "mag_limit": args.mag_limit}
-    if args.overlay:
-        _overlay(rf.data, stars, res, args)
-    if args.json:
-        text = json.dumps(out, indent=1)
-        if args.json == "-":
-            sys.stdout.write(text + "\n")
+    return rf, res, stars, out
+
+
+def _write_json(args, out):
+    from ..table import atomic_write_text
+
+    text = json.dumps(out, indent=1)
+    if args.json == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        atomic_write_text(args.json, text + "\n")
+
+
+def _cmd_solve(args) -> int:
+    from ..errors import ParameterError
+
+    if args.calibrate and len(args.frames) < 2:
+        raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
+    if args.overlay and len(args.frames) > 1:
+        raise ParameterError(f"`--overlay` takes one FRAME, got {len(args.frames)}")
+    if len(args.frames) == 1 and not args.calibrate:
+        args.frame = args.frames[0]
+        rf, res, stars, out = _solve_one(args.frame, args)
+        if args.overlay:
+            _overlay(rf.data, stars, res, args)
+        if args.json:
+            _write_json(args, out)
+        if args.json != "-":
+            _print(res, rf, stars, args)
+        return 0 if res.solved else 1
+    results, outs = [], []
+    for path in args.frames:  # one frame at a time
+        args.frame = path
+        rf, res, stars, out = _solve_one(path, args)
+        results.append(res)
+        outs.append(out)
+        if args.json != "-":
+            _print(res, rf, stars, args)
+            print()
+    doc = {"results": outs}
+    rc = 0 if all(r.solved for r in results) else 1
+    if args.calibrate:
+        from ..attitude import calibrate_camera
+
+        solved = [i for i, r in enumerate(results) if r.solved]
+        if len(solved) < 2:
+            msg = f"only {len(solved)} of {len(results)} frames solved: at least 2 are needed to calibrate"
+            doc["calibration"] = None
+            doc["calibration_reason"] = msg
+            rc = 1
+            if args.json != "-":
+                print(f"NOT CALIBRATED: {msg}")
         else:
-            atomic_write_text(args.json, text + "\n")
-    if args.json != "-":
-        _print(res, rf, stars, args)
-    return 0 if res.solved else 1
+            cal = calibrate_camera([results[i] for i in solved], fit_principal_point=not args.fixed_principal_point)
+            doc["calibration"] = {**cal.to_dict(), "frames_used": [args.frames[i] for i in solved]}
+            if args.json != "-":
+                _print_calibration(cal, [args.frames[i] for i in solved], [results[i] for i in solved])
+    if args.json:
+        _write_json(args, doc)
+    return rc
+
+
+def _print_calibration(cal, names, results):
+    ln, sg = cal.lens, cal.sigma
+    h, w = ln.shape
+    print(f"joint camera calibration from {len(names)} frames ({cal.n_params} parameters, "
+          f"{int(cal.n_fit.sum())} stars)")
+    print(f"focal length     {ln.focal_length_px:.2f} +- {sg['focal_length_px']:.2f} px")
+    print(f"k1               {ln.k1:.5f} +- {sg['k1']:.5f}")
+    print(f"principal point  ({ln.cx:.2f} +- {sg['cx']:.2f}, {ln.cy:.2f} +- {sg['cy']:.2f}) px; frame centre "
+          f"({(w - 1) / 2:.1f}, {(h - 1) / 2:.1f})")
+    print(f"FOV              {cal.fov_deg:.6f} +- {sg['fov_deg']:.6f} deg (horizontal)")
+    print(f"residual         pooled x {cal.pooled_rms_px[0]:.4f} px, y {cal.pooled_rms_px[1]:.4f} px "
+          f"(dof-corrected {cal.pooled_rms_px_dof[0]:.4f}, {cal.pooled_rms_px_dof[1]:.4f}), "
+          f"{cal.pooled_rms_arcsec:.2f} arcsec RMS")
+    width = max([5] + [len(Path(n).name) for n in names])
+    print(f"{'frame':<{width}} {'RA':>11} {'Dec':>10} {'roll':>10} {'x px':>7} {'y px':>7} {'arcsec':>7} {'stars':>5}"
+          f" {'per-frame x, y px':>18}")
+    for name, a, r, ra, n, res in zip(names, cal.attitudes_deg, cal.rms_px, cal.rms_arcsec, cal.n_fit, results):
+        print(f"{Path(name).name:<{width}} {a[0]:11.5f} {a[1]:10.5f} {a[2]:10.4f} {r[0]:7.4f} {r[1]:7.4f} {ra:7.2f} "
+              f"{int(n):5d} {res.rms_px[0]:8.4f}, {res.rms_px[1]:.4f}")
+    print("(RA, Dec, roll: the optical axis through the fitted principal point; the per-frame solutions above put it "
+          "at the frame centre)")
 
 
 def _overlay(frame, stars, res, args):
