@@ -447,6 +447,21 @@ def _version():
         return "unknown"
 
 
+def _sidecar_base(kind, seed, psf, detector, stamp_size, noise, frame) -> dict:
+    """The sidecar settings every rendered frame carries (plain JSON types)."""
+    return {
+        "startrack_version": _version(),
+        "kind": kind,
+        "seed": int(seed),
+        "shape": list(detector.shape),
+        "psf": psf.describe(),
+        "detector": detector.describe(),
+        "stamp_size": None if stamp_size is None else int(stamp_size),
+        "noise": bool(noise),
+        "frame_dtype": str(frame.dtype),
+    }
+
+
 def render_field(
     shape,
     n_stars: int,
@@ -477,17 +492,9 @@ def render_field(
     stars = random_stars(n_stars, shape, flux_range_e, star_rng, margin=margin, min_separation=min_separation)
     frame, truth = render(stars, psf, detector, rng=noise_rng, noise=noise, stamp_size=stamp_size)
     settings = {
-        "startrack_version": _version(),
-        "kind": "random",
-        "seed": int(seed),
-        "shape": list(detector.shape),
+        **_sidecar_base("random", seed, psf, detector, stamp_size, noise, frame),
         "stars": {"n": int(n_stars), "flux_range_e": [float(v) for v in flux_range_e], "margin": float(margin),
                   "min_separation": float(min_separation)},
-        "psf": psf.describe(),
-        "detector": detector.describe(),
-        "stamp_size": None if stamp_size is None else int(stamp_size),
-        "noise": bool(noise),
-        "frame_dtype": str(frame.dtype),
     }
     return frame, truth, settings
 
@@ -526,10 +533,7 @@ def render_sky_field(
     )
     ra, dec, roll = radecroll_from_matrix(R)
     settings = {
-        "startrack_version": _version(),
-        "kind": "sky",
-        "seed": int(seed),
-        "shape": list(detector.shape),
+        **_sidecar_base("sky", seed, psf, detector, stamp_size, noise, frame),
         "catalog": str(catalog),
         "attitude": {"ra_deg": ra, "dec_deg": dec, "roll_deg": roll, "quaternion": matrix_to_quaternion(R).tolist(),
                      "matrix": R.tolist(),
@@ -539,11 +543,6 @@ def render_sky_field(
                 "epoch": None if epoch is None else float(epoch),
                 "zero_point_photons": None if zero_point_photons is None else float(zero_point_photons),
                 "throughput": float(throughput)},
-        "psf": psf.describe(),
-        "detector": detector.describe(),
-        "stamp_size": None if stamp_size is None else int(stamp_size),
-        "noise": bool(noise),
-        "frame_dtype": str(frame.dtype),
     }
     return frame, truth, settings
 
