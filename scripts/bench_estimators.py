@@ -38,9 +38,9 @@ import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from startrack import theory  # noqa: E402
-from startrack.centroid import get_centroider  # noqa: E402
-from startrack.psf import PixelGaussian  # noqa: E402
+from startrack import theory
+from startrack.centroid import get_centroider
+from startrack.psf.models import PixelGaussian
 
 #: the paper's Table 1 (relative time to the CoG, Matlab, 7x7 ROI), NOTES.md order
 PAPER_TABLE1 = {

@@ -39,12 +39,12 @@ import numpy as np  # noqa: E402
 
 cv2.setNumThreads(1)
 
-from startrack.camera import Camera  # noqa: E402
-from startrack.detector import Detector  # noqa: E402
-from startrack.pipeline import match_to_truth, process_frame  # noqa: E402
-from startrack.table import to_jsonable  # noqa: E402
-from startrack.psf import PixelGaussian  # noqa: E402
-from startrack.render import render_field  # noqa: E402
+from startrack.camera import Camera
+from startrack.detector import Detector
+from startrack.pipeline.core import match_to_truth, process_frame
+from startrack.table import to_jsonable
+from startrack.psf.models import PixelGaussian
+from startrack.rendering.core import render_field
 
 
 def timed(fn, repeats):

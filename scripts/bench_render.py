@@ -25,9 +25,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from startrack.detector import Detector  # noqa: E402
-from startrack.psf import Airy, PixelGaussian  # noqa: E402
-from startrack.render import mean_signal, random_stars, render  # noqa: E402
+from startrack.detector import Detector
+from startrack.psf.models import Airy, PixelGaussian
+from startrack.rendering.core import mean_signal, random_stars, render
 
 
 def _time(fn, repeats):

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from startrack.calibration import CALIB_DIR, LutFamily, model_lut
-from startrack.psf import PixelGaussian
+from startrack.lut.core import CALIB_DIR, LutFamily, model_lut
+from startrack.psf.models import PixelGaussian
 
 
 def make_family(estimator: str, roi: int, sigmas) -> LutFamily:

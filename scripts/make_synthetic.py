@@ -15,8 +15,8 @@ from pathlib import Path
 
 from startrack.camera import Camera
 from startrack.detector import Detector
-from startrack.psf import Airy, PixelGaussian
-from startrack.render import render_field, render_sky_field, save_render
+from startrack.psf.models import Airy, PixelGaussian
+from startrack.rendering.core import render_field, render_sky_field, save_render
 
 SHAPE = (512, 512)
 

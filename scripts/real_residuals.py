@@ -121,13 +121,13 @@ def _apply_lut(table, lut):
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
     import cv2
 
-    from startrack.calibration import blind_lut
+    from startrack.lut.core import blind_lut
 
     from startrack import attitude as A
     from startrack.flags import BAD, Flag
-    from startrack.pipeline import process_frame
-    from startrack.psf_fit import estimate_sigma
-    from startrack.realframe import read_real_frame
+    from startrack.pipeline.core import process_frame
+    from startrack.pipeline.sigma import estimate_sigma
+    from startrack.io.real import read_real_frame
 
     cv2.setNumThreads(1)
     exclude = int(BAD | Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL)
@@ -136,7 +136,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
         rf = read_real_frame(Path(real_dir) / name)
         sx, sy, _ = estimate_sigma(rf.data, saturation=rf.saturation)
         sigma = float(np.sqrt(sx * sy))
-        ref, _ = A.solve_frame(rf.data, 11.4, epoch=rf.epoch, saturation=rf.saturation)
+        ref, _ = solve_frame(rf.data, 11.4, epoch=rf.epoch, saturation=rf.saturation)
         if not ref.solved:
             raise SystemExit(f"{name}: reference solve failed: {ref.reason}")
         stars_ref = A.reference_stars(epoch=rf.epoch)
@@ -206,7 +206,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             res_all.append(res)
             fits[label].append({"xy": xy, "vec": vec, "R": R, "lens": lens, "res": res})
             v_det = lens.unproject(xy)
-            ang_all.append(A._starid.separation(v_det, vec @ R.T) / A.ARCSEC)
+            ang_all.append(starid.separation(v_det, vec @ R.T) / A.ARCSEC)
             n_par += 5
         res = np.concatenate(res_all)
         ang = np.concatenate(ang_all)
@@ -242,7 +242,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             f"({cal.n_params} parameters)")
     # noise floor: the Cramer-Rao bound of each common star, in electrons with the gain estimated from the
     # background (flux from CoG 5x5; the background noise, shot noise of the sky, as pixel noise)
-    from startrack.theory import crlb
+    from startrack.theory.core import crlb
 
     cr = np.concatenate([crlb(np.maximum(f["flux"], 1.0) * f["gain"], f["sigma"], f["noise_adu"] * f["gain"])
                          for f in per_frame])
@@ -367,7 +367,7 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
     residual floor". Each test uses the same 65 common stars and the per-frame attitude + f + k1 fit.
     """
     from startrack import attitude as A
-    from startrack.catalog import read_bsc5
+    from startrack.sky.catalog import read_bsc5
 
     out = {}
     rng = np.random.default_rng(rng)
@@ -486,8 +486,8 @@ def crosstalk_bias(cases=((0.55, 0.0), (0.45, 0.05), (0.40, 0.08), (0.35, 0.10),
     from scipy.ndimage import convolve1d
 
     from startrack.centroid import get_centroider
-    from startrack.psf import PixelGaussian
-    from startrack.psf_fit import fit_star
+    from startrack.psf.models import PixelGaussian
+    from startrack.psf.width import fit_star
 
     x0 = np.linspace(-0.5, 0.5, 41)
     out = []

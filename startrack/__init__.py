@@ -15,36 +15,27 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+from startrack._version import __version__
 
-from .errors import (  # noqa: F401
-    CalibrationError,
-    CatalogError,
-    FrameError,
-    ParameterError,
-    ShapeError,
-    SolveError,
-    StartrackError,
-    StudyError,
-)
-from .flags import Flag  # noqa: F401
-from .psf import PSF, Airy, ImagePSF, PixelGaussian  # noqa: F401
-from .table import Table  # noqa: F401
-from .centroid import CENTROIDERS, estimate_with_flags, get_centroider, register_centroider  # noqa: F401
+from startrack.errors import CalibrationError, CatalogError, FrameError, ParameterError, ShapeError, SolveError, StartrackError, StudyError
+from startrack.flags import Flag
+from startrack.psf.models import PSF, Airy, ImagePSF, PixelGaussian
+from startrack.table import Table
+from startrack.centroid import CENTROIDERS, estimate_with_flags, get_centroider, register_centroider
 
 #: public name -> module it lives in (loaded on first access, PEP 562)
 _LAZY = {
     # stage 1: render
     "Detector": "detector",
-    "render": "render",
-    "random_stars": "render",
-    "render_sky": "render",
-    "rerender": "render",
-    "read_bsc5": "catalog",
-    "mag_to_electrons": "catalog",
+    "render": "rendering",
+    "random_stars": "rendering",
+    "render_sky": "rendering",
+    "rerender": "rendering",
+    "read_bsc5": "sky",
+    "mag_to_electrons": "sky",
     "Camera": "camera",
-    "attitude_matrix": "camera",
-    "radecroll_from_matrix": "camera",
+    "attitude_matrix": "sky",
+    "radecroll_from_matrix": "sky",
     "read_frame": "io",
     "write_frame": "io",
     "to_tetra3_centroids": "io",
@@ -52,16 +43,16 @@ _LAZY = {
     # stages 2-4: detect, centroid, angles
     "process_frame": "pipeline",
     "process_frames": "pipeline",
-    "run_demo": "pipeline",
-    "Lut": "calibration",
-    "model_lut": "calibration",
-    "measured_lut": "calibration",
-    "blind_lut": "calibration",
-    "load_lut": "calibration",
-    "find_lut": "calibration",
-    "estimate_sigma": "psf_fit",
-    "read_real_frame": "realframe",
-    "solve_frame": "attitude",
+    "run_demo": "demo",
+    "Lut": "lut",
+    "model_lut": "lut",
+    "measured_lut": "lut",
+    "blind_lut": "lut",
+    "load_lut": "lut",
+    "find_lut": "lut",
+    "estimate_sigma": "pipeline",
+    "read_real_frame": "io",
+    "solve_frame": "pipeline",
     "identify": "attitude",
     "track": "attitude",
     "wahba": "attitude",
@@ -80,9 +71,8 @@ _LAZY = {
 }
 
 _SUBMODULES = {
-    "theory", "pipeline", "detect", "render", "detector", "catalog", "camera", "calibration",
-    "attitude", "study", "plots", "io", "psf_fit", "realframe", "centroid", "psf", "table",
-    "errors", "flags", "cli",
+    "errors", "flags", "table", "registry", "psf", "detector", "sky", "camera", "theory", "io",
+    "rendering", "acquire", "lut", "centroid", "attitude", "pipeline", "study", "paper", "plots", "demo", "cli",
 }
 
 

@@ -19,7 +19,7 @@ COMMAND_MODULES = ["demo", "process", "render", "solve", "calibrate", "study", "
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from startrack._version import __version__
 
     parser = argparse.ArgumentParser(
         prog="startrack",
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from .errors import StartrackError
+    from startrack.errors import StartrackError
 
     try:
         return int(args.func(args) or 0)

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive, check_frame_shape
+from startrack.errors import ParameterError, ShapeError
+from startrack._validate import check_finite, check_nonnegative, check_positive, check_frame_shape
 
 
 @dataclass(frozen=True, eq=False)

@@ -8,25 +8,7 @@ builtin of its own.
 
 from __future__ import annotations
 
-__all__ = [
-    "StartrackError",
-    "ParameterError",
-    "ShapeError",
-    "CalibrationError",
-    "FrameError",
-    "CatalogError",
-    "StudyError",
-    "SolveError",
-    "check_positive",
-    "check_nonnegative",
-    "check_finite",
-    "check_odd_roi",
-    "check_choice",
-    "check_frame_shape",
-    "check_points",
-]
-
-import numpy as np
+__all__ = ['StartrackError', 'ParameterError', 'ShapeError', 'CalibrationError', 'FrameError', 'CatalogError', 'StudyError', 'SolveError']
 
 
 class StartrackError(Exception):
@@ -62,90 +44,3 @@ class StudyError(StartrackError, RuntimeError):
 
 class SolveError(StartrackError, RuntimeError):
     """Star identification or attitude determination cannot be attempted."""
-
-
-def _fmt(value):
-    if isinstance(value, np.ndarray):
-        if value.size == 1:
-            return repr(value.item())
-        bad = value.ravel()[:5]
-        return f"array with values such as {bad.tolist()}"
-    return repr(value)
-
-
-def check_positive(name: str, value, *, allow_inf: bool = False):
-    """Raise ParameterError unless every element of `value` is finite and > 0."""
-    arr = np.asarray(value, dtype=float)
-    ok = arr > 0
-    if not allow_inf:
-        ok &= np.isfinite(arr)
-    if not np.all(ok):
-        bad = arr[~ok] if arr.ndim else arr
-        raise ParameterError(f"`{name}` must be a finite number > 0, got {_fmt(bad)}")
-    return value
-
-
-def check_nonnegative(name: str, value):
-    """Raise ParameterError unless every element of `value` is finite and >= 0."""
-    arr = np.asarray(value, dtype=float)
-    ok = np.isfinite(arr) & (arr >= 0)
-    if not np.all(ok):
-        bad = arr[~ok] if arr.ndim else arr
-        raise ParameterError(f"`{name}` must be a finite number >= 0, got {_fmt(bad)}")
-    return value
-
-
-def check_finite(name: str, value):
-    """Raise ParameterError unless every element of `value` is finite (no NaN or inf)."""
-    arr = np.asarray(value, dtype=float)
-    ok = np.isfinite(arr)
-    if not np.all(ok):
-        bad = arr[~ok] if arr.ndim else arr
-        raise ParameterError(f"`{name}` must be finite (no NaN or inf), got {_fmt(bad)}")
-    return value
-
-
-def check_odd_roi(name: str, value, *, minimum: int = 1) -> int:
-    """Return `value` as int, or raise unless it is an odd integer >= `minimum`."""
-    try:
-        ival = int(value)
-        is_int = ival == value
-    except (TypeError, ValueError):
-        is_int = False
-    if not is_int or ival < minimum or ival % 2 == 0:
-        raise ParameterError(f"`{name}` must be an odd integer >= {minimum}, got {value!r}")
-    return ival
-
-
-def check_choice(name: str, value, allowed):
-    """Raise ParameterError unless `value` is one of `allowed`."""
-    if value not in allowed:
-        raise ParameterError(f"`{name}` must be one of {sorted(map(str, allowed))}, got {value!r}")
-    return value
-
-
-def check_frame_shape(name: str, shape) -> tuple:
-    """Return `shape` as ``(H, W)`` ints, or raise unless it is two positive integers."""
-    try:
-        h, w = (int(s) for s in shape)
-        ok = (h, w) == tuple(shape) and h > 0 and w > 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ParameterError(f"`{name}` must be two positive integers (H, W), got {shape!r}")
-    return h, w
-
-
-def check_points(name: str, points, dim: int = 2, *, what: str = "") -> np.ndarray:
-    """Return `points` as a float (n, dim) array; a single point of shape (dim,) becomes (1, dim).
-
-    Raises ShapeError naming `name` otherwise. `what` describes the columns in the message,
-    e.g. ``"(x, y) columns"``.
-    """
-    a = np.asarray(points, dtype=float)
-    if a.ndim == 1 and a.shape[0] == dim:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != dim:
-        cols = f" with {what}" if what else ""
-        raise ShapeError(f"`{name}` must have shape (n, {dim}){cols}, got {a.shape}")
-    return a

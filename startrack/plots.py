@@ -16,9 +16,11 @@ __all__ = ["overlay", "error_vs_flux", "save_figure"]
 
 from pathlib import Path
 
+import io as _io
+from startrack.lut.core import phase_histogram, uniformity_chi2
 import numpy as np
 
-from .flags import Flag, describe
+from startrack.flags import Flag, describe
 
 
 def _figure(figsize):
@@ -34,7 +36,7 @@ def save_figure(fig, path, *, dpi: int = 110) -> Path:
     """Write `fig` to `path` (format from the suffix) through a temporary file and a rename."""
     import io as _io
 
-    from .table import atomic_write_bytes
+    from startrack.table import atomic_write_bytes
 
     path = Path(path)
     buf = _io.BytesIO()
@@ -46,11 +48,11 @@ def save_figure(fig, path, *, dpi: int = 110) -> Path:
 
 def _stretch(frame):
     """Display stretch: asinh of (frame - median) / robust sigma, clipped (a float32 copy)."""
-    from .detect import global_background
+    from startrack.acquire.core import global_background
 
     f = np.asarray(frame)
     if f.ndim == 3:
-        from .io import to_grey
+        from startrack.io.frames import to_grey
 
         f = to_grey(f)
     b = global_background(f)
@@ -197,7 +199,7 @@ def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title
     matplotlib.figure.Figure
         Points: |err_x| per star; lines: RMS of err_x per flux bin.
     """
-    from .flags import BAD
+    from startrack.flags import BAD
 
     if exclude_flags is None:
         exclude_flags = int(BAD | Flag.SATURATED | Flag.EDGE)
@@ -236,3 +238,36 @@ def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title
     if path is not None:
         save_figure(fig, path, dpi=dpi)
     return fig
+def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | None = None):
+    """Write a small PNG of phase histograms, one panel per entry of `panels` (label -> (n, 2) offsets).
+
+    Each panel shows the pooled x and y sub-pixel offsets in [-1/2, 1/2]
+    with the uniform expectation and the chi-square flatness statistic.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 2.6), sharey=True, squeeze=False)
+    for ax, (label, off) in zip(axes[0], panels.items()):
+        counts, edges = phase_histogram(off, bins)
+        st = uniformity_chi2(off, bins)
+        ax.stairs(counts, edges, fill=True, alpha=0.6)
+        ax.axhline(st["n"] / bins, color="k", lw=1, ls="--")
+        ax.set_title(f"{label}\nchi2/dof = {st['chi2_per_dof']:.2f}", fontsize=8)
+        ax.set_xlabel("sub-pixel offset (px)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0][0].set_ylabel("stars x 2 axes", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    from startrack.table import atomic_write_bytes
+
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)
+

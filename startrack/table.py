@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ParameterError, ShapeError
+from startrack.errors import ParameterError, ShapeError
 
 
 class Table:

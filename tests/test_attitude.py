@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from startrack import attitude as A
-from startrack.camera import Camera, attitude_matrix, radecroll_from_matrix
+from startrack.attitude import core as A
+from startrack.attitude import starid
+from startrack.camera import Camera
+from startrack.sky.rotations import attitude_matrix, radecroll_from_matrix
 from startrack.errors import ParameterError, ShapeError, SolveError
 
 SHAPE = (768, 1024)
@@ -165,7 +167,7 @@ def test_identify_random_fields(stars, seed):
     m = res.matches
     assert np.all(m["cat_id"][m["inlier"]] == ids[m["det_index"][m["inlier"]]])
     ra2, dec2, roll2 = radecroll_from_matrix(R)
-    b = A._starid.separation(res.rotation[2], R[2]) / A.ARCSEC
+    b = starid.separation(res.rotation[2], R[2]) / A.ARCSEC
     assert b < 20.0
     assert abs((res.roll_deg - roll2 + 180) % 360 - 180) < 0.05
     assert res.fov_deg == pytest.approx(FOV, rel=1e-3)
@@ -353,7 +355,7 @@ def test_calibrate_camera_from_solve_results_and_reuse_of_the_lens(stars):
         assert again.solved, again.reason
         assert again.focal_length_px == cal.lens.focal_length_px and again.k1 == cal.lens.k1
         assert again.principal_point == (cal.lens.cx, cal.lens.cy)
-        assert A._starid.separation(again.rotation[2], Rt[2]) / A.ARCSEC < 4 * 40.0  # pp error of ~1-3 px
+        assert starid.separation(again.rotation[2], Rt[2]) / A.ARCSEC < 4 * 40.0  # pp error of ~1-3 px
         tr = A.track(xy, SHAPE, again.rotation, lens=cal.lens, stars=stars)
         assert tr.solved and tr.focal_length_px == cal.lens.focal_length_px
 

@@ -12,25 +12,12 @@ import os
 import numpy as np
 import pytest
 
-from startrack import calibration as cal
-from startrack.calibration import (
-    Lut,
-    blind_lut,
-    blind_lut_rms_theory,
-    blind_stars_needed,
-    find_lut,
-    isotonic_increasing,
-    load_lut,
-    load_lut_family,
-    measured_lut,
-    model_lut,
-    shipped_luts,
-    uniformity_chi2,
-)
+from startrack.lut import core as cal
+from startrack.lut.core import Lut, blind_lut, blind_lut_rms_theory, blind_stars_needed, find_lut, isotonic_increasing, load_lut, load_lut_family, measured_lut, model_lut, shipped_luts, uniformity_chi2
 from startrack.centroid import cog, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
-from startrack.psf import Airy, PixelGaussian
+from startrack.psf.models import Airy, PixelGaussian
 
 
 def acquisition_offsets(n, psf, k, n_photons, *, read_noise_e=10.0, rng=0):

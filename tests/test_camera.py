@@ -5,15 +5,9 @@ import pytest
 
 from conftest import bright_peaks
 
-from startrack.camera import (
-    Camera,
-    as_attitude_matrix,
-    attitude_matrix,
-    matrix_to_quaternion,
-    quaternion_to_matrix,
-    radecroll_from_matrix,
-)
-from startrack.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
+from startrack.camera import Camera
+from startrack.sky.rotations import as_attitude_matrix, attitude_matrix, matrix_to_quaternion, quaternion_to_matrix, radecroll_from_matrix
+from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
 from startrack.errors import ParameterError, ShapeError
 
 SHAPE = (768, 1024)
@@ -192,7 +186,7 @@ def test_angle_between_projected_stars_is_catalogue_separation(dist):
 
 
 def test_distortion_fold_back_is_not_on_frame():
-    from startrack.catalog import vectors_to_radec
+    from startrack.sky.catalog import vectors_to_radec
 
     # strong barrel distortion: r_d = r (1 + k1 r^2) has a maximum at r = 1/sqrt(-3 k1) and folds back
     cam = Camera(shape=(500, 500), focal_length_px=400.0, dist_coeffs=[-0.3, 0, 0, 0, 0])

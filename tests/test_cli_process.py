@@ -9,8 +9,8 @@ import pytest
 
 from startrack.cli import main
 from startrack.detector import Detector
-from startrack.psf import PixelGaussian
-from startrack.render import render_field, save_render
+from startrack.psf.models import PixelGaussian
+from startrack.rendering.core import render_field, save_render
 from startrack.table import Table
 
 

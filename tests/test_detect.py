@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from startrack import detect
+from startrack.acquire import core as detect
 from startrack.errors import ParameterError, ShapeError
 from startrack.flags import Flag
-from startrack.psf import PixelGaussian
+from startrack.psf.models import PixelGaussian
 
 
 # -- background and noise ---------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from startrack import errors
+from startrack import _validate, errors
 from startrack.errors import ParameterError, StartrackError
 
 
@@ -20,11 +20,11 @@ def test_hierarchy():
 @pytest.mark.parametrize(
     "check, good, bad, allowed, shown",
     [
-        (errors.check_positive, [1.0, 2.0], [1.0, 0.0], "> 0", "0.0"),
-        (errors.check_positive, 3.0, np.nan, "> 0", "nan"),
-        (errors.check_nonnegative, [0.0, 2.0], -1.0, ">= 0", "-1.0"),
-        (errors.check_nonnegative, 0.0, np.nan, ">= 0", "nan"),
-        (errors.check_finite, [-1.0, 2.0], [0.0, np.inf], "finite", "inf"),
+        (_validate.check_positive, [1.0, 2.0], [1.0, 0.0], "> 0", "0.0"),
+        (_validate.check_positive, 3.0, np.nan, "> 0", "nan"),
+        (_validate.check_nonnegative, [0.0, 2.0], -1.0, ">= 0", "-1.0"),
+        (_validate.check_nonnegative, 0.0, np.nan, ">= 0", "nan"),
+        (_validate.check_finite, [-1.0, 2.0], [0.0, np.inf], "finite", "inf"),
     ],
 )
 def test_numeric_checks(check, good, bad, allowed, shown):
@@ -37,14 +37,14 @@ def test_numeric_checks(check, good, bad, allowed, shown):
 
 
 def test_check_odd_roi():
-    assert errors.check_odd_roi("roi", 5) == 5
-    assert errors.check_odd_roi("roi", 3.0) == 3
+    assert _validate.check_odd_roi("roi", 5) == 5
+    assert _validate.check_odd_roi("roi", 3.0) == 3
     for bad in (4, 1.5, -3, "x"):
         with pytest.raises(ParameterError, match=r"`roi` must be an odd integer >= 3, got"):
-            errors.check_odd_roi("roi", bad, minimum=3)
+            _validate.check_odd_roi("roi", bad, minimum=3)
 
 
 def test_check_choice():
-    assert errors.check_choice("mode", "a", ("a", "b")) == "a"
+    assert _validate.check_choice("mode", "a", ("a", "b")) == "a"
     with pytest.raises(ParameterError, match=r"`mode` must be one of \['a', 'b'\], got 'c'"):
-        errors.check_choice("mode", "c", ("a", "b"))
+        _validate.check_choice("mode", "c", ("a", "b"))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import startrack
-from startrack import errors
+from startrack import _validate, errors
 from startrack.cli import main
 from startrack.flags import Flag, describe
 
@@ -31,10 +31,10 @@ def test_errors_derive_from_builtins():
 @pytest.mark.parametrize(
     "check, value, pattern",
     [
-        (errors.check_positive, 0.0, r"`p` must be a finite number > 0, got 0.0"),
-        (errors.check_positive, np.nan, r"`p` must be a finite number > 0, got nan"),
-        (errors.check_nonnegative, -1, r"`p` must be a finite number >= 0, got -1.0"),
-        (errors.check_finite, [1.0, np.inf], r"`p` must be finite \(no NaN or inf\), got inf"),
+        (_validate.check_positive, 0.0, r"`p` must be a finite number > 0, got 0.0"),
+        (_validate.check_positive, np.nan, r"`p` must be a finite number > 0, got nan"),
+        (_validate.check_nonnegative, -1, r"`p` must be a finite number >= 0, got -1.0"),
+        (_validate.check_finite, [1.0, np.inf], r"`p` must be finite \(no NaN or inf\), got inf"),
     ],
 )
 def test_check_helpers_name_parameter_and_value(check, value, pattern):
@@ -45,8 +45,8 @@ def test_check_helpers_name_parameter_and_value(check, value, pattern):
 @pytest.mark.parametrize("bad", [4, 0, -3, 2.5, "3"])
 def test_check_odd_roi(bad):
     with pytest.raises(errors.ParameterError, match=r"`roi` must be an odd integer >= 1, got"):
-        errors.check_odd_roi("roi", bad)
-    assert errors.check_odd_roi("roi", 5) == 5
+        _validate.check_odd_roi("roi", bad)
+    assert _validate.check_odd_roi("roi", 5) == 5
 
 
 def test_flags_are_distinct_bits():

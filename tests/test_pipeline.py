@@ -20,9 +20,9 @@ from startrack.centroid import get_centroider
 from startrack.detector import Detector
 from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack.flags import Flag
-from startrack.pipeline import accuracy, match_to_truth, process_frame, process_frames
-from startrack.psf import PixelGaussian
-from startrack.render import random_stars, render
+from startrack.pipeline.core import accuracy, match_to_truth, process_frame, process_frames
+from startrack.psf.models import PixelGaussian
+from startrack.rendering.core import random_stars, render
 from startrack.table import Table
 
 SIGMA = 0.7
@@ -141,8 +141,8 @@ def test_tracking_with_predictions_off_by_a_fifth_of_a_pixel(frames, name):
 
 def test_catalogue_field_angles_match_catalogue_separations():
     """Angles between stars of a rendered BSC field, through the pipeline, within 0.1 arcsec."""
-    from startrack.catalog import radec_to_vectors, read_bsc5
-    from startrack.render import stars_from_catalog
+    from startrack.sky.catalog import radec_to_vectors, read_bsc5
+    from startrack.rendering.core import stars_from_catalog
 
     shape = (1024, 1024)
     cam = Camera.from_fov(6.0, shape)
@@ -375,7 +375,7 @@ def test_match_to_truth_mutual_nearest():
 def test_process_frames_and_inputs_untouched(tmp_path):
     frame, truth = _small()
     keep = frame.copy()
-    from startrack.io import write_frame
+    from startrack.io.frames import write_frame
 
     p = tmp_path / "f.png"
     write_frame(p, frame)
@@ -432,7 +432,7 @@ def test_sigma_psf_auto():
 
 def test_noise_free_frame_is_exact():
     """No noise: the pipeline's positions and fluxes are exact, and the CoG's error is the paper's Eq. 24."""
-    from startrack.theory import systematic_error
+    from startrack.theory.core import systematic_error
 
     shape = (256, 256)
     stars = random_stars(40, shape, (1e3, 1e5), rng=1, margin=6, min_separation=10)

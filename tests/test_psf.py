@@ -8,7 +8,7 @@ from scipy import integrate
 from scipy.special import erf
 
 from startrack.errors import ParameterError
-from startrack.psf import PixelGaussian, pixel_integrated_gaussian, pixel_integrated_gaussian_deriv
+from startrack.psf.models import PixelGaussian, pixel_integrated_gaussian, pixel_integrated_gaussian_deriv
 
 
 def _gauss(x, x0, s):

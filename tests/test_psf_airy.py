@@ -5,7 +5,7 @@ import pytest
 from scipy import integrate
 
 from startrack.errors import ParameterError, ShapeError
-from startrack.psf import Airy, ImagePSF, PixelGaussian
+from startrack.psf.models import Airy, ImagePSF, PixelGaussian
 
 
 @pytest.fixture(scope="module")

@@ -12,10 +12,12 @@ import json
 import numpy as np
 import pytest
 
-from startrack import attitude as A
-from startrack.camera import attitude_matrix
+from startrack.attitude import core as A
+from startrack.attitude import starid
+from startrack.pipeline import solve_frame
+from startrack.sky.rotations import attitude_matrix
 from startrack.errors import FrameError
-from startrack.realframe import check_real_frame, epoch_from_name, inspect_bits, read_real_frame
+from startrack.io.real import check_real_frame, epoch_from_name, inspect_bits, read_real_frame
 
 pytestmark = pytest.mark.realdata
 
@@ -42,7 +44,7 @@ def frames(real_dir):
 @pytest.fixture(scope="module")
 def solutions(frames):
     """Lost in space from the nominal 11.4 deg alone (CoG 5x5, local background)."""
-    return {k: A.solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation) for k, f in frames.items()}
+    return {k: solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation) for k, f in frames.items()}
 
 
 def test_reading_tetra3_frames(frames):
@@ -65,7 +67,7 @@ def test_published_solutions(solutions):
     for k, (ra, dec, roll, fov) in PUBLISHED.items():
         res, _ = solutions[k]
         assert res.solved, res.reason
-        boresight = A._starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+        boresight = starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
         assert boresight < 20.0, (k, boresight)
         assert abs((res.roll_deg - roll + 180) % 360 - 180) < 0.05
         assert res.fov_deg == pytest.approx(fov, rel=5e-4)
@@ -93,10 +95,10 @@ def test_blind_frames_agree_with_the_nominal_pointings(solutions):
     for a, b in itertools.combinations(altaz, 2):
         (h1, z1), (h2, z2) = np.radians(altaz[a]), np.radians(altaz[b])
         nominal = np.degrees(np.arccos(np.sin(h1) * np.sin(h2) + np.cos(h1) * np.cos(h2) * np.cos(z1 - z2)))
-        sep = np.degrees(A._starid.separation(solutions[a][0].rotation[2], solutions[b][0].rotation[2]))
+        sep = np.degrees(starid.separation(solutions[a][0].rotation[2], solutions[b][0].rotation[2]))
         assert sep == pytest.approx(nominal, abs=3.0), (a, b)
     # same azimuth, 20 deg apart in altitude: insensitive to the azimuth error of the mount
-    sep = np.degrees(A._starid.separation(solutions["Alt40_Azi-45"][0].rotation[2],
+    sep = np.degrees(starid.separation(solutions["Alt40_Azi-45"][0].rotation[2],
                                           solutions["Alt60_Azi-45"][0].rotation[2]))
     assert sep == pytest.approx(20.0, abs=0.3)
 
@@ -104,14 +106,14 @@ def test_blind_frames_agree_with_the_nominal_pointings(solutions):
 def test_wrong_fov_gives_no_false_solution(frames):
     f = frames["Alt60_Azi-45"]
     for fov in (10.0, 13.0):
-        res, _ = A.solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation)
+        res, _ = solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation)
         assert not res.solved
         assert "field of view" in res.reason
 
 
 def test_openstartracker_frame_cannot_be_solved(real_dir):
     f = read_real_frame(real_dir / OST)
-    res, stars = A.solve_frame(f.data, 6.10, saturation=f.saturation)
+    res, stars = solve_frame(f.data, 6.10, saturation=f.saturation)
     assert len(stars) > 10
     assert not res.solved
     assert "Too few catalogue stars" in res.reason
@@ -121,12 +123,12 @@ def test_openstartracker_frame_cannot_be_solved(real_dir):
 def test_frames_without_enough_stars():
     rng = np.random.default_rng(0)
     flat = rng.normal(2000, 20, (300, 400)).round().astype(np.uint16)
-    res, stars = A.solve_frame(flat, 11.4)
+    res, stars = solve_frame(flat, 11.4)
     assert not res.solved and "stars detected" in res.reason
     few = flat.copy()
     for x, y in ((50, 60), (200, 100), (300, 250)):
         few[y - 1: y + 2, x - 1: x + 2] += 3000
-    res, stars = A.solve_frame(few, 11.4)
+    res, stars = solve_frame(few, 11.4)
     assert len(stars) == 3
     assert not res.solved and "only 3 stars detected" in res.reason
 
@@ -170,7 +172,7 @@ def test_inspect_bits_and_epoch():
 
 
 def test_psf_auto_on_real_frame(frames):
-    from startrack.psf_fit import estimate_sigma
+    from startrack.pipeline.sigma import estimate_sigma
 
     f = frames["Alt60_Azi135"]
     sx, sy, info = estimate_sigma(f.data, saturation=f.saturation)
@@ -211,7 +213,7 @@ def test_cli_solve(real_dir, capsys, tmp_path):
 def test_tracking_from_a_perturbed_published_attitude(frames):
     from scipy.spatial.transform import Rotation
 
-    from startrack.pipeline import process_frame
+    from startrack.pipeline.core import process_frame
 
     ra, dec, roll, fov = PUBLISHED["Alt60_Azi-45"]
     f = frames["Alt60_Azi-45"]
@@ -220,7 +222,7 @@ def test_tracking_from_a_perturbed_published_attitude(frames):
     res = A.track(np.column_stack([stars["x"], stars["y"]]), f.data.shape, R0, fov_deg=11.4, epoch=f.epoch,
                   match_radius_px=5.0)
     assert res.solved, res.reason
-    boresight = A._starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+    boresight = starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
     assert boresight < 20.0
     assert res.fov_deg == pytest.approx(fov, rel=5e-4)
 
@@ -229,7 +231,7 @@ def test_proper_motion_is_applied(frames):
     # Arcturus-like fast movers aside, BSC stars move up to ~1"/yr: over 19.6 years several arcsec
     s2000 = A.reference_stars()
     s2019 = A.reference_stars(epoch=frames["Alt40_Azi-45"].epoch)
-    moved = A._starid.separation(s2000.vectors, s2019.vectors) / A.ARCSEC
+    moved = starid.separation(s2000.vectors, s2019.vectors) / A.ARCSEC
     i = int(np.flatnonzero(s2000.ids == 5340)[0])  # Arcturus: 2.28"/yr total proper motion
     assert moved[i] == pytest.approx(2.275 * 19.574, rel=0.01)
     assert np.median(moved) > 0.5
@@ -275,7 +277,7 @@ def test_solving_with_the_calibrated_camera(frames, solutions, calibration):
     # lost in space through the fixed joint camera: same stars, only the attitude is fitted; the residual of each
     # frame equals the joint fit's (same model, the attitude was the only per-frame freedom)
     for j, (k, f) in enumerate(frames.items()):
-        res, _ = A.solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation, lens=calibration.lens)
+        res, _ = solve_frame(f.data, 11.4, epoch=f.epoch, saturation=f.saturation, lens=calibration.lens)
         assert res.solved, (k, res.reason)
         assert res.focal_length_px == calibration.lens.focal_length_px
         assert res.principal_point == (calibration.lens.cx, calibration.lens.cy)
@@ -284,7 +286,7 @@ def test_solving_with_the_calibrated_camera(frames, solutions, calibration):
             assert res.rms_px == pytest.approx(tuple(calibration.rms_px[j]), abs=2e-3)
         # the boresight moved with the principal point: about |pp - centre| x plate scale (40.3"/px)
         shift = np.hypot(calibration.lens.cx - 511.5, calibration.lens.cy - 383.5) * 40.3
-        sep = A._starid.separation(res.rotation[2], solutions[k][0].rotation[2]) / A.ARCSEC
+        sep = starid.separation(res.rotation[2], solutions[k][0].rotation[2]) / A.ARCSEC
         assert sep == pytest.approx(shift, rel=0.15)
 
 

@@ -11,17 +11,9 @@ from startrack.camera import Camera
 from startrack.detector import Detector
 from startrack.errors import ParameterError
 from startrack.flags import Flag
-from startrack.psf import Airy, PixelGaussian, pixel_integrated_gaussian
-from startrack.render import (
-    random_stars,
-    render,
-    render_field,
-    render_sky,
-    render_sky_field,
-    rerender,
-    save_render,
-)
-from startrack.catalog import read_bsc5
+from startrack.psf.models import Airy, PixelGaussian, pixel_integrated_gaussian
+from startrack.rendering.core import random_stars, render, render_field, render_sky, render_sky_field, rerender, save_render
+from startrack.sky.catalog import read_bsc5
 from startrack.table import Table
 
 ALT40 = (172.3689268775693, 57.64932646183326, 303.4219960334409)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from startrack import _starid
-from startrack.attitude import reference_stars
+from startrack.attitude import starid as _starid
+from startrack.attitude.core import reference_stars
 
 
 @pytest.fixture(scope="module")

@@ -10,16 +10,8 @@ import pytest
 from startrack import theory
 from startrack.cli import main
 from startrack.errors import StudyError
-from startrack.study import (
-    StudyConfig,
-    find_minima,
-    grid,
-    load_config_toml,
-    load_study,
-    run_study,
-    simulate_errors,
-)
-from startrack._study_engine import eval_setting
+from startrack.study.core import StudyConfig, find_minima, grid, load_config_toml, load_study, run_study, simulate_errors
+from startrack.study.engine import eval_setting
 from startrack.table import Table
 
 NUMERIC = ["n_trials", "n_failed", "rms_x", "rms_x_se", "sigma_n", "sigma_n_se", "bias_x", "frac_offset_1",
@@ -239,7 +231,7 @@ def test_refuse_other_configuration(tmp_path):
 
 
 def test_results_do_not_depend_on_task_order(tmp_path, monkeypatch):
-    import startrack.study as st
+    import startrack.study.core as st
 
     cfg = small_cfg()
     ref = run_study(cfg).table

@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from startrack.errors import StudyError  # noqa: E402
-from startrack.study import StudyConfig, run_study  # noqa: E402
+from startrack.errors import StudyError
+from startrack.study.core import StudyConfig, run_study
 
 
 def cfg():

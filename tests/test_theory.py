@@ -13,7 +13,7 @@ from startrack import theory as th
 from startrack.centroid import cog
 from startrack.cli import main
 from startrack.errors import ParameterError
-from startrack.psf import PixelGaussian
+from startrack.psf.models import PixelGaussian
 
 # ---------------------------------------------------------------------------
 # systematic errors (Sec. 2)
@@ -122,7 +122,7 @@ def test_systematic_error_pdf_matches_histogram(sigma):
 
 def test_f_broad_against_lut_slope():
     """Eq. 41 from the analytic slope vs the numerical slope of the model LUT of startrack.calibration."""
-    from startrack.calibration import model_lut
+    from startrack.lut.core import model_lut
 
     for sigma in (0.6, 0.85):
         lut = model_lut("cog", PixelGaussian(sigma), 3, n_nodes=3001)
@@ -192,7 +192,7 @@ def test_eq36_vs_eq35():
 
 def _simulate(sigma, n_photons, s_eta, n_trials, seed):
     """x errors of CoG, LUT-corrected CoG and linearly corrected CoG, tracking case, 3x3."""
-    from startrack.calibration import find_lut
+    from startrack.lut.core import find_lut
 
     rng = np.random.default_rng(seed)
     x0 = rng.uniform(-0.5, 0.5, n_trials)

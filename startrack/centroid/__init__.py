@@ -26,13 +26,14 @@ mle            maximum likelihood, Poisson + read noise       sigma_psf, read_no
 
 from __future__ import annotations
 
-from ._registry import CENTROIDERS, estimate_with_flags, get_centroider, register_centroider  # noqa: F401
-from .cog import CogThreshold, cog  # noqa: F401
-from .corrected import CogLinear, CogLut  # noqa: F401
-from .fit import ILSQF, Lsq  # noqa: F401
-from .iwcog import IWCog  # noqa: F401
-from .mle import Mle  # noqa: F401
-from .regression import GaussRegression  # noqa: F401
+from startrack.registry import CENTROIDERS, get_centroider, register_centroider
+from startrack.centroid.contract import estimate_with_flags
+from startrack.centroid.cog import CogThreshold, cog
+from startrack.centroid.corrected import CogLinear, CogLut
+from startrack.centroid.fit import ILSQF, Lsq
+from startrack.centroid.iwcog import IWCog
+from startrack.centroid.mle import Mle
+from startrack.centroid.regression import GaussRegression
 
 __all__ = [
     "CENTROIDERS",

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ShapeError
-from ..flags import Flag
+from startrack.errors import ShapeError
+from startrack.flags import Flag
 
 
 def as_roi_batch(rois, *, name: str = "rois", min_size: int = 3) -> np.ndarray:

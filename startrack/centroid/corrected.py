@@ -8,10 +8,11 @@ import logging
 
 import numpy as np
 
-from ..errors import CalibrationError, ParameterError, check_odd_roi, check_positive
-from ..flags import Flag
-from ._batch import EstimatorBase, as_roi_batch
-from .cog import cog_with_flags
+from startrack.errors import CalibrationError, ParameterError
+from startrack._validate import check_odd_roi, check_positive
+from startrack.flags import Flag
+from startrack.centroid._batch import EstimatorBase, as_roi_batch
+from startrack.centroid.cog import cog_with_flags
 
 _log = logging.getLogger(__name__)
 
@@ -28,7 +29,7 @@ def min_lut_sigma() -> float:
     """
     v = _MIN_SIGMA.get(3)
     if v is None:
-        from .. import theory
+        from startrack import theory
 
         v = _MIN_SIGMA[3] = float(theory.min_monotonic_sigma(3))
     return v
@@ -57,7 +58,7 @@ def check_lut_invertible(sigma_psf: float, roi: int):
             "use sigma_psf >= about 0.425 px or another estimator"
         )
     if roi != 3:
-        from .. import theory
+        from startrack import theory
 
         x0 = np.linspace(-0.5, 0.5, 1001)
         d = np.diff(np.asarray(theory.systematic_error(x0, sigma_psf, roi), dtype=float))
@@ -186,7 +187,7 @@ class CogLut(EstimatorBase):
         if lut is None and sigma_psf is None:
             raise ParameterError("`sigma_psf` is required (or pass a `lut`), got None")
         if sigma_psf is not None:
-            from .fit import _sigma_setting
+            from startrack.centroid.fit import _sigma_setting
 
             sigma_psf = _sigma_setting(sigma_psf)
         if lut is not None:
@@ -221,8 +222,8 @@ class CogLut(EstimatorBase):
             return self._lut
         lut = self._luts.get(k)
         if lut is None:
-            from ..calibration import find_lut
-            from ..psf import PixelGaussian
+            from startrack.lut.core import find_lut
+            from startrack.psf.models import PixelGaussian
 
             if isinstance(self.sigma_psf, tuple):
                 for s in self.sigma_psf:
@@ -236,7 +237,7 @@ class CogLut(EstimatorBase):
 
     def _inverse_for(self, lut):
         """A fast exact inverse for calibration.Lut tables (else None: use ``lut.apply``)."""
-        from ..calibration import Lut
+        from startrack.lut.core import Lut
 
         if not isinstance(lut, Lut):
             return None
@@ -326,7 +327,7 @@ class CogLinear(EstimatorBase):
         _check_roi_matches(self.roi, k, "`cog_linear`")
         g = self._gain.get(k)
         if g is None:
-            from .. import theory
+            from startrack import theory
 
             fcut = float(theory.f_cut(self.sigma_psf, k, second_order=True))
             if not (1.0 + fcut > 0):

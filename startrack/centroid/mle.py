@@ -44,9 +44,9 @@ __all__ = ["Mle"]
 
 import numpy as np
 
-from ..errors import check_nonnegative, check_positive
-from ._batch import EstimatorBase, prepare, run_chunked
-from .fit import _background_setting, _check_iter, _finish_fit, _sigma_setting, _start, fisher_matrix, separable_fit
+from startrack._validate import check_nonnegative, check_positive
+from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
+from startrack.centroid.fit import _background_setting, _check_iter, _finish_fit, _sigma_setting, _start, fisher_matrix, separable_fit
 
 
 class Mle(EstimatorBase):

@@ -22,7 +22,7 @@ __all__ = ["register"]
 
 def _settings(pairs):
     """``key=value`` strings -> dict (values parsed as JSON when they can be, else kept as strings)."""
-    from ..errors import ParameterError
+    from startrack.errors import ParameterError
 
     out = {}
     for p in pairs or []:
@@ -157,8 +157,8 @@ def _process_options(args) -> dict:
 
 
 def _cmd_model(args) -> int:
-    from ..calibration import model_lut
-    from ..psf import PixelGaussian
+    from startrack.lut.core import model_lut
+    from startrack.psf.models import PixelGaussian
 
     lut = model_lut(
         args.estimator,
@@ -176,8 +176,8 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_measured(args) -> int:
-    from ..calibration import measured_lut_from_frames
-    from ..errors import ParameterError
+    from startrack.pipeline.luts import measured_lut_from_frames
+    from startrack.errors import ParameterError
 
     if len(args.truth) != len(args.frames):
         raise ParameterError(f"`--truth` needs one CSV per frame: {len(args.frames)} frames, {len(args.truth)} CSVs")
@@ -200,7 +200,8 @@ def _cmd_measured(args) -> int:
 
 
 def _cmd_blind(args) -> int:
-    from ..calibration import blind_lut_from_frames, save_phase_histograms
+    from startrack.pipeline.luts import blind_lut_from_frames
+    from startrack.plots import save_phase_histograms
 
     lut, rep = blind_lut_from_frames(
         args.frames,
@@ -232,7 +233,7 @@ def _cmd_blind(args) -> int:
 
 
 def _cmd_show(args) -> int:
-    from ..calibration import load_lut
+    from startrack.lut.core import load_lut
 
     lut = load_lut(args.lut, sigma_psf=args.sigma_psf)
     _print(_summary(lut), args.json)
@@ -240,8 +241,8 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_list(args) -> int:
-    from ..calibration import load_lut_family, shipped_luts
-    from ..errors import CalibrationError
+    from startrack.lut.core import load_lut_family, shipped_luts
+    from startrack.errors import CalibrationError
 
     rows = []
     for name in shipped_luts():

@@ -59,8 +59,8 @@ def register(subparsers) -> None:
 
 
 def _camera(args, shape):
-    from ..camera import Camera
-    from ..errors import ParameterError
+    from startrack.camera import Camera
+    from startrack.errors import ParameterError
 
     if args.fov_deg is not None:
         if args.focal_length_mm is not None:
@@ -77,7 +77,7 @@ def _camera(args, shape):
 
 
 def _sigma(value):
-    from ..errors import ParameterError
+    from startrack.errors import ParameterError
 
     if value is None or value == "auto":
         return value
@@ -90,11 +90,12 @@ def _sigma(value):
 
 
 def _cmd_process(args) -> int:
-    from ..centroid import CENTROIDERS
-    from ..io import read_frame, read_truth
-    from ..table import to_jsonable
-    from ..pipeline import accuracy, process_frame, table_records
-    from ..table import Table, atomic_write_text
+    from startrack.centroid import CENTROIDERS
+    from startrack.io.frames import read_frame
+    from startrack.io.files import read_truth
+    from startrack.table import to_jsonable
+    from startrack.pipeline.core import accuracy, process_frame, table_records
+    from startrack.table import Table, atomic_write_text
 
     if args.list_estimators:
         print("\n".join(sorted(CENTROIDERS)))
@@ -139,7 +140,7 @@ def _cmd_process(args) -> int:
     if truth is not None:
         summary["accuracy"] = accuracy(stars)
     if args.overlay:
-        from ..plots import overlay
+        from startrack.plots import overlay
 
         overlay(frame, stars, truth=truth, path=args.overlay,
                 title=f"{args.frame}: {len(stars)} stars ({meta.get('estimator')} {args.roi}x{args.roi})")
@@ -162,7 +163,7 @@ def _cmd_process(args) -> int:
 
 
 def _print_summary(stars, summary, max_rows):
-    from ..flags import describe
+    from startrack.flags import describe
 
     t = summary["timings_ms"]
     print(

@@ -73,12 +73,12 @@ def register(subparsers) -> None:
 
 
 def _cmd_render(args) -> int:
-    from ..camera import Camera
-    from ..detector import Detector
-    from ..errors import ParameterError
-    from ..flags import Flag
-    from ..psf import Airy, PixelGaussian
-    from ..render import render_field, render_sky_field, save_render
+    from startrack.camera import Camera
+    from startrack.detector import Detector
+    from startrack.errors import ParameterError
+    from startrack.flags import Flag
+    from startrack.psf.models import Airy, PixelGaussian
+    from startrack.rendering.core import render_field, render_sky_field, save_render
 
     shape = tuple(args.shape)
     det = Detector(shape, read_noise_e=args.read_noise, dark_current_e_s=args.dark_current, exposure_s=args.exposure_s,

@@ -80,7 +80,7 @@ def register(subparsers) -> None:
 
 
 def _sigma(value):
-    from ..errors import ParameterError
+    from startrack.errors import ParameterError
 
     if value is None or value == "auto":
         return value
@@ -94,8 +94,8 @@ def _sigma(value):
 
 
 def _solve_one(path, args):
-    from ..attitude import solve_frame
-    from ..realframe import read_real_frame
+    from startrack.pipeline.solve import solve_frame
+    from startrack.io.real import read_real_frame
 
     rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch
@@ -125,7 +125,7 @@ def _solve_one(path, args):
 
 
 def _write_json(args, out):
-    from ..table import atomic_write_text
+    from startrack.table import atomic_write_text
 
     text = json.dumps(out, indent=1)
     if args.json == "-":
@@ -135,7 +135,7 @@ def _write_json(args, out):
 
 
 def _cmd_solve(args) -> int:
-    from ..errors import ParameterError
+    from startrack.errors import ParameterError
 
     if args.calibrate and len(args.frames) < 2:
         raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
@@ -163,7 +163,7 @@ def _cmd_solve(args) -> int:
     doc = {"results": outs}
     rc = 0 if all(r.solved for r in results) else 1
     if args.calibrate:
-        from ..attitude import calibrate_camera
+        from startrack.attitude.core import calibrate_camera
 
         solved = [i for i, r in enumerate(results) if r.solved]
         if len(solved) < 2:
@@ -207,8 +207,8 @@ def _print_calibration(cal, names, results):
 
 
 def _overlay(frame, stars, res, args):
-    from ..attitude import predict_catalogue
-    from ..plots import overlay, save_figure
+    from startrack.attitude.core import predict_catalogue
+    from startrack.plots import overlay, save_figure
 
     pred = predict_catalogue(res, mag_limit=args.mag_limit)
     title = (f"{args.frame}: " + (f"RA {res.ra_deg:.4f} Dec {res.dec_deg:.4f} roll {res.roll_deg:.3f} deg, "

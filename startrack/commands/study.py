@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import StudyError
+from startrack.errors import StudyError
 
 TARGETS = ("table2", "table1", "fig3", "fig4", "fig5", "fig6", "fig7")
 
@@ -84,7 +84,7 @@ def _common(p):
 
 
 def _run(args) -> int:
-    from ..study import StudyConfig, load_config_toml, run_study
+    from startrack.study.core import StudyConfig, load_config_toml, run_study
 
     if args.config and args.grid:
         raise StudyError("give either CONFIG.toml or --grid, not both")
@@ -116,7 +116,7 @@ def _run(args) -> int:
 
 
 def _reproduce(args) -> int:
-    from .._study_reproduce import reproduce
+    from startrack.paper.reproduce import reproduce
 
     out = reproduce(args.target, args.out, quick=args.quick, n_trials=args.trials, scheduler=args.scheduler,
                     address=args.address, n_workers=args.workers, progress=not args.no_progress)

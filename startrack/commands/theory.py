@@ -92,7 +92,7 @@ def _fmt(v) -> str:
 
 
 def _cmd_crlb(args) -> int:
-    from .. import theory
+    from startrack import theory
 
     rows = []
     for n in args.photons:
@@ -110,7 +110,7 @@ def _cmd_crlb(args) -> int:
 
 
 def _cmd_optimum(args) -> int:
-    from .. import theory
+    from startrack import theory
 
     rows = []
     for n in args.photons:
@@ -148,7 +148,7 @@ _ERROR_LABELS = [
 
 
 def _cmd_errors(args) -> int:
-    from .. import theory
+    from startrack import theory
 
     b = theory.error_budget(args.photons, args.sigma_psf, args.roi, args.read_noise, likelihood=_likelihood(args))
     inputs = {"photons": args.photons, "sigma_psf": args.sigma_psf, "roi": args.roi, "read_noise_e": args.read_noise}

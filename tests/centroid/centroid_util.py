@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from startrack.psf import PixelGaussian
+from startrack.psf.models import PixelGaussian
 
 
 def tracking_rois(n, n_photons, sigma_psf, k, read_noise_e=10.0, rng=0):

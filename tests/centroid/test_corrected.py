@@ -7,11 +7,11 @@ import pytest
 from centroid_util import clean_grid, tracking_rois
 
 from startrack import theory
-from startrack.calibration import Lut, model_lut
+from startrack.lut.core import Lut, model_lut
 from startrack.centroid import estimate_with_flags, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
-from startrack.psf import PixelGaussian
+from startrack.psf.models import PixelGaussian
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.5, 0.6, 0.85, 1.2, 1.5])

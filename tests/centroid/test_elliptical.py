@@ -8,7 +8,7 @@ import pytest
 from startrack.centroid import get_centroider
 from startrack.centroid.fit import fisher_matrix
 from startrack.errors import ParameterError
-from startrack.psf import pixel_integrated_gaussian
+from startrack.psf.models import pixel_integrated_gaussian
 
 SX, SY = 0.50, 0.70  # clearly elongated in y (the tetra3 frames: 0.54 x 0.64)
 
@@ -175,7 +175,7 @@ def _errors(table, truth):
 
 
 def test_pipeline_passes_the_pair():
-    from startrack.pipeline import _make_estimator, process_frame
+    from startrack.pipeline.core import _make_estimator, process_frame
 
     frame, truth = _elliptical_frame()
     pair = process_frame(frame, estimator="mle", roi=5, sigma_psf=(SX, SY))

@@ -11,7 +11,7 @@ from startrack.centroid import estimate_with_flags, get_centroider
 from startrack.centroid.fit import fisher_matrix
 from startrack.errors import ParameterError
 from startrack.flags import Flag
-from startrack.psf import PixelGaussian
+from startrack.psf.models import PixelGaussian
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.6, 1.0])

@@ -62,7 +62,7 @@ def test_entry_point_group_is_loaded(monkeypatch):
     """A third-party estimator published in the `startrack.centroiders` group becomes a registered name."""
     from importlib import metadata
 
-    from startrack.centroid import _registry
+    from startrack import registry as _registry
 
     def third_party(rois, mask=None):
         return np.full((len(rois), 2), 0.25)

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _study_plots as P
-from .errors import StudyError
-from .study import StudyConfig, find_minima, grid, run_study, simulate_errors
-from .table import Table, atomic_write_text
+from startrack.paper import figures as P
+from startrack.errors import StudyError
+from startrack.study.core import StudyConfig, find_minima, grid, run_study, simulate_errors
+from startrack.table import Table, atomic_write_text
 
 # ---------------------------------------------------------------------------
 # estimators as the paper configures them
@@ -229,7 +229,7 @@ def _concat(tables):
 # Table 1
 
 def _table1(ctx):
-    from . import _study_engine as E
+    from startrack.study import engine as E
 
     n_batch = 500 if ctx.quick else 4000
     n_single = 30 if ctx.quick else 200
@@ -348,7 +348,7 @@ def _fig4(ctx):
 
 
 def _fig5(ctx):
-    from . import theory
+    from startrack import theory
 
     ta = _fig4_table(ctx)
     sig = grid(0.45, 1.5, 0.15) if ctx.quick else grid(0.45, 1.5, 0.05)
@@ -403,7 +403,7 @@ def _fig5(ctx):
 
 
 def _fig3(ctx):
-    from . import theory
+    from startrack import theory
 
     ta = ctx.study("fig3a_study", scenario="tracking", sigma_psf=[0.85], n_photons=NP_SWEEP, roi=[3, 5, 7, 9],
                    estimators=[COG, COG_LUT, COG_LIN], n_trials=ctx.trials(20000, 4000), block_size=4000, seed=3)
@@ -564,7 +564,7 @@ def fig7_groups(quick):
 
 
 def _fig7(ctx):
-    from . import theory
+    from startrack import theory
 
     n = ctx.trials(20000, 1000)
     tabs = []

@@ -1,45 +1,16 @@
-"""Frame and table files, and conversions to other tools' pixel conventions.
-
-- Frames: 8/16-bit PNG and 8/16-bit or float32 TIFF through OpenCV, FITS
-  through astropy (the ``[fits]`` extra). :func:`read_frame` returns a 2-D
-  array; colour images become grey by a documented rule. :func:`write_frame`
-  writes through a temporary file and a rename, so nothing is half-written.
-- Truth tables are CSV (:meth:`startrack.table.Table.to_csv`); render
-  settings are a JSON sidecar (:func:`write_sidecar`, :func:`read_sidecar`).
-  For a frame ``field.png`` they are ``field.truth.csv`` and ``field.json``
-  (:func:`sidecar_paths`).
-- Pixel conventions: ours is (x, y) = (column, row), 0-based, integers at
-  pixel centres. tetra3 / cedar-solve take centroids as (y, x) with (0.5, 0.5)
-  at the centre of the first pixel (:func:`to_tetra3_centroids`); FITS and
-  DS9 are 1-based (:func:`to_fits_pixels`).
-"""
+"""Frame files: 8/16-bit PNG and TIFF (OpenCV), FITS (astropy), colour to grey."""
 
 from __future__ import annotations
 
-__all__ = [
-    "read_frame",
-    "write_frame",
-    "to_grey",
-    "sidecar_paths",
-    "write_sidecar",
-    "read_sidecar",
-    "write_truth",
-    "read_truth",
-    "to_tetra3_centroids",
-    "from_tetra3_centroids",
-    "to_fits_pixels",
-    "from_fits_pixels",
-    "FRAME_SUFFIXES",
-]
+__all__ = ['read_frame', 'write_frame', 'to_grey', 'FRAME_SUFFIXES']
 
 import io as _io
-import json
 from pathlib import Path
-
 import numpy as np
+from startrack.errors import FrameError, ShapeError
+from startrack._validate import check_choice
+from startrack.table import atomic_write_bytes
 
-from .errors import FrameError, ParameterError, ShapeError, check_choice, check_points
-from .table import Table, atomic_write_bytes, atomic_write_text, to_jsonable
 
 #: file suffixes :func:`read_frame` and :func:`write_frame` know
 FRAME_SUFFIXES = (".png", ".tif", ".tiff", ".fits", ".fit", ".fts")
@@ -222,75 +193,3 @@ def write_frame(path, frame) -> Path:
         raise FrameError(f"OpenCV could not encode the frame as {suffix}")
     atomic_write_bytes(path, enc.tobytes())
     return path
-
-
-# ---------------------------------------------------------------------------
-# truth tables and sidecars
-# ---------------------------------------------------------------------------
-def sidecar_paths(frame_path):
-    """(truth CSV path, JSON sidecar path) beside a frame: ``x.png`` -> ``x.truth.csv``, ``x.json``."""
-    p = Path(frame_path)
-    return p.with_suffix(".truth.csv"), p.with_suffix(".json")
-
-
-def write_sidecar(path, settings: dict) -> Path:
-    """Write `settings` (plain types, numpy scalars and arrays allowed) as JSON, atomically.
-
-    Non-finite floats are stored as the strings ``"inf"``, ``"-inf"``, ``"nan"``.
-    """
-    if not isinstance(settings, dict):
-        raise ParameterError(f"`settings` must be a dict, got {type(settings).__name__}")
-    atomic_write_text(path, json.dumps(to_jsonable(settings), indent=2, sort_keys=False) + "\n")
-    return Path(path)
-
-
-def read_sidecar(path) -> dict:
-    """Read a JSON sidecar written by :func:`write_sidecar`."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
-    except (OSError, ValueError) as exc:
-        raise FrameError(f"cannot read sidecar `path`={str(path)!r}: {exc}") from exc
-
-
-def write_truth(path, truth: Table) -> Path:
-    """Write a truth table as CSV, atomically."""
-    truth.to_csv(path)
-    return Path(path)
-
-
-def read_truth(path, *, required=("x", "y")) -> Table:
-    """Read a truth table CSV; ParameterError names any `required` column that is missing."""
-    return Table.from_csv(path, required=required)
-
-
-# ---------------------------------------------------------------------------
-# pixel conventions
-# ---------------------------------------------------------------------------
-def to_tetra3_centroids(xy) -> np.ndarray:
-    """Our (x, y) positions (n, 2) -> tetra3 / cedar-solve centroids (n, 2) = (y, x), first pixel centre at (0.5, 0.5).
-
-    Examples
-    --------
-    >>> to_tetra3_centroids([[0.0, 0.0], [10.0, 2.0]])
-    array([[ 0.5,  0.5],
-           [ 2.5, 10.5]])
-    """
-    a = check_points("xy", xy, 2)
-    return a[:, ::-1] + 0.5
-
-
-def from_tetra3_centroids(yx) -> np.ndarray:
-    """tetra3 centroids (n, 2) = (y, x), (0.5, 0.5) at the first pixel centre -> our (x, y) (n, 2)."""
-    a = check_points("yx", yx, 2)
-    return a[:, ::-1] - 0.5
-
-
-def to_fits_pixels(xy) -> np.ndarray:
-    """Our (x, y) -> FITS / DS9 1-based (x, y): the first pixel centre is (1, 1)."""
-    return check_points("xy", xy, 2) + 1.0
-
-
-def from_fits_pixels(xy) -> np.ndarray:
-    """FITS / DS9 1-based (x, y) -> our 0-based (x, y)."""
-    return check_points("xy", xy, 2) - 1.0

@@ -19,28 +19,19 @@ centres); fluxes in electrons above background; angles in radians;
 
 from __future__ import annotations
 
-__all__ = [
-    "process_frame",
-    "process_frames",
-    "match_to_truth",
-    "accuracy",
-    "compare_estimators",
-    "run_demo",
-    "table_records",
-    "STAR_COLUMNS",
-    "DEMO_ESTIMATORS",
-]
+__all__ = ['process_frame', 'process_frames', 'match_to_truth', 'accuracy', 'table_records', 'STAR_COLUMNS']
 
 import inspect
 import logging
 import time
-
 import numpy as np
+from startrack.acquire import core as detect
+from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
+from startrack.flags import BAD, Flag
+from startrack.table import Table, to_jsonable
 
-from . import detect
-from .errors import FrameError, ParameterError, ShapeError, check_choice, check_nonnegative, check_odd_roi, check_positive
-from .flags import BAD, Flag
-from .table import Table, to_jsonable
+
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +49,7 @@ _ESTIMATOR_CACHE_SIZE = 32
 # -- helpers ------------------------------------------------------------------------------
 def _as_frame(frame):
     """A 2-D real frame; RGB(A) become grey by :func:`startrack.io.to_grey` (mean of R, G, B)."""
-    from .io import to_grey
+    from startrack.io.frames import to_grey
 
     arr = np.asarray(frame)
     orig_dtype = arr.dtype
@@ -102,7 +93,7 @@ def _make_estimator(estimator, *, sigma_psf, roi, read_noise_e, lut, extra):
     ``read_noise_e`` and ``lut`` are passed when the estimator's factory takes
     them. Instances are cached per settings (building a model LUT is not free).
     """
-    from .centroid import CENTROIDERS, get_centroider
+    from startrack.centroid import CENTROIDERS, get_centroider
 
     if not isinstance(estimator, str):
         if callable(estimator) and hasattr(estimator, "with_flags"):
@@ -146,7 +137,7 @@ def _resolve_lut(lut, sigma_psf=None):
     """
     if lut is None or not isinstance(lut, (str, bytes)) and not hasattr(lut, "__fspath__"):
         return lut
-    from . import calibration
+    from startrack import lut as calibration
 
     loader = getattr(calibration, "load_lut", None)
     if loader is None:  # pragma: no cover - older calibration module
@@ -160,7 +151,7 @@ def _resolve_lut(lut, sigma_psf=None):
 
 def _sigma_setting(value):
     """sigma_psf as a float or a validated (sigma_x, sigma_y) tuple (ParameterError naming `sigma_psf`)."""
-    from .centroid.fit import _sigma_setting as setting
+    from startrack.centroid.fit import _sigma_setting as setting
 
     return setting(value, "sigma_psf")
 
@@ -182,7 +173,7 @@ def _resolve_sigma(sigma_psf, frame, saturation=None, elliptical=False):
         if sigma_psf != "auto":
             raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
         try:
-            from .psf_fit import estimate_sigma
+            from startrack.pipeline.sigma import estimate_sigma
         except ImportError:  # pragma: no cover - psf_fit is part of the package
             raise ParameterError("`sigma_psf`='auto' needs startrack.psf_fit.estimate_sigma, which is not available") from None
         sx, sy, info = estimate_sigma(frame, saturation=saturation)
@@ -663,7 +654,7 @@ def process_frame(
 
     # 4. centroids -------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    from .centroid import estimate_with_flags
+    from startrack.centroid import estimate_with_flags
 
     est = _make_estimator(estimator, sigma_psf=sigma_val, roi=roi, read_noise_e=rn, lut=_resolve_lut(lut, _round_sigma(sigma_val)),
                           extra=estimator_settings)
@@ -686,7 +677,7 @@ def process_frame(
     snr = np.where(n_kept > 0, snr, np.nan)
     flux = roi_sum.copy()
     if sigma_val is not None:
-        from .psf import PixelGaussian
+        from startrack.psf.models import PixelGaussian
 
         okp = np.all(np.isfinite(off), axis=1) & (n_kept > 0) & ((flags & int(Flag.LEFT_ROI)) == 0)
         if okp.any():
@@ -753,7 +744,7 @@ def process_frames(frames, *, truths=None, **settings) -> list:
     """
     from pathlib import Path
 
-    from .io import read_frame
+    from startrack.io.frames import read_frame
 
     frames = list(frames)
     truths = [None] * len(frames) if truths is None else list(truths)
@@ -768,159 +759,6 @@ def process_frames(frames, *, truths=None, **settings) -> list:
 
 
 # -- estimator comparison and the demo ----------------------------------------------------------
-#: estimators of ``startrack demo``: (registry name, ROI size)
-DEMO_ESTIMATORS = (("cog", 3), ("cog_lut", 3), ("iwcog", 5), ("gauss_regression", 7), ("mle", 3))
-
-
-def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, read_noise_e=None, camera=None,
-                       repeats: int = 3, skip_missing: bool = False, **settings):
-    """Process one frame with several estimators and score each against truth.
-
-    Parameters
-    ----------
-    frame : ndarray of shape (H, W)
-        Detector frame (ADU).
-    truth : Table
-        True stars (``x``, ``y``, ``flux_e``).
-    estimators : sequence of (name, roi)
-        Registered estimator names and their ROI sizes.
-    sigma_psf : float
-        PSF radius, px.
-    read_noise_e : float, optional
-        Pixel noise sigma_eta, e-, for the CRLB and the estimators (default:
-        the measured background noise).
-    camera : Camera, optional
-        For errors in arcsec.
-    repeats : int
-        Time `repeats` runs of :func:`process_frame` (without truth, after
-        one untimed warm-up run) and report the median, ms.
-    skip_missing : bool
-        Leave out estimators that are not registered instead of raising.
-    **settings
-        More :func:`process_frame` keywords.
-
-    Returns
-    -------
-    rows : list of dict
-        Per estimator: ``estimator``, ``roi``, ``n``, ``rms_x``, ``rms_y`` (px),
-        ``rms_arcsec`` (radial, with a camera), ``crlb_x`` (px: the RMS over
-        the matched stars of the Cramer-Rao bound at their true flux,
-        ``theory.crlb``), ``crlb_arcsec`` (sqrt 2 crlb_x times the plate scale),
-        ``completeness``, ``time_ms``.
-    tables : dict of str -> Table
-        The star tables (with truth columns), keyed ``"name kxk"``.
-    """
-    from .centroid import CENTROIDERS
-
-    rows, tables = [], {}
-    for name, k in estimators:
-        if name not in CENTROIDERS and skip_missing:
-            log.warning("estimator %r is not registered; skipped", name)
-            continue
-        kw = dict(settings, estimator=name, roi=k, sigma_psf=sigma_psf, read_noise_e=read_noise_e, camera=camera)
-        process_frame(frame, **kw)  # warm-up, untimed: one-off costs (a model LUT is built and cached)
-        times = []
-        for _ in range(max(1, int(repeats))):
-            t = process_frame(frame, **kw)
-            times.append(t.meta["timings_ms"]["total"])
-        stars = process_frame(frame, truth=truth, **kw)
-        acc = accuracy(stars)
-        row = {"estimator": name, "roi": int(k), **acc, "time_ms": float(np.median(times))}
-        row.update(_crlb_summary(stars, sigma_psf, stars.meta["read_noise_e"], camera))
-        rows.append(row)
-        tables[f"{name} {k}x{k}"] = stars
-    return rows, tables
-
-
-def _crlb_summary(stars, sigma_psf, read_noise_e, camera):
-    try:
-        from .theory import crlb
-    except ImportError:  # pragma: no cover - theory is part of the package
-        return {"crlb_x": float("nan")}
-    f = np.asarray(stars["truth_flux_e"], float)
-    m = (np.asarray(stars["truth_id"]) >= 0) & np.isfinite(f) & (f > 0)
-    m &= (np.asarray(stars["flags"]).astype(np.int64) & int(BAD | Flag.SATURATED | Flag.EDGE)) == 0
-    if not m.any():
-        return {"crlb_x": float("nan")}
-    c = np.asarray(crlb(f[m], sigma_psf, read_noise_e), float)
-    out = {"crlb_x": float(np.sqrt(np.mean(c**2)))}
-    if camera is not None:
-        out["crlb_arcsec"] = float(np.sqrt(2.0) * out["crlb_x"] * camera.plate_scale_arcsec())
-    return out
-
-
-def run_demo(*, shape=(1024, 1024), n_stars: int = 100, sigma_psf: float = 0.6, read_noise_e: float = 10.0,
-             seed: int = 1, flux_range_e=(1e3, 1e5), fov_deg: float = 10.0, offset_adu: float = 100.0,
-             estimators=DEMO_ESTIMATORS, repeats: int = 3, out_dir=None, skip_missing: bool = False) -> dict:
-    """Render a random field, process it with several estimators, score them; optionally write figures.
-
-    The field: `n_stars` stars with log-uniform fluxes in `flux_range_e`
-    (default 1e3 to 1e5 e-, all well above the 5-sigma detection threshold),
-    a ``PixelGaussian(sigma_psf)`` PSF, a 16-bit detector with
-    `read_noise_e` and no background (the paper's noise model: shot noise
-    plus Gaussian pixel noise), an offset of `offset_adu`; a camera with a
-    `fov_deg` horizontal field of view for errors in arcsec. Stars are at
-    least 8 px apart.
-
-    Returns
-    -------
-    dict
-        ``rows`` (see :func:`compare_estimators`), ``tables``, ``frame``,
-        ``truth``, ``camera``, ``settings`` (the render settings), ``files``
-        (paths written: ``overlay.png``, ``error_vs_flux.png``,
-        ``stars_<estimator>.csv``, ``truth.csv``, ``summary.json``).
-    """
-    import json
-    from pathlib import Path
-
-    from .camera import Camera
-    from .detector import Detector
-    from .psf import PixelGaussian
-    from .render import render_field
-
-    det = Detector(tuple(shape), read_noise_e=read_noise_e, offset_adu=offset_adu, bit_depth=16)
-    psf = PixelGaussian(sigma_psf)
-    frame, truth, settings = render_field(tuple(shape), n_stars, psf, det, seed, flux_range_e=flux_range_e,
-                                          min_separation=8.0)
-    camera = Camera.from_fov(fov_deg, tuple(shape))
-    rows, tables = compare_estimators(frame, truth, estimators, sigma_psf=sigma_psf, camera=camera,
-                                      repeats=repeats, skip_missing=skip_missing,
-                                      saturation=det.saturation_adu)
-    files = {}
-    if out_dir is not None:
-        from . import plots
-        from .table import atomic_write_text
-
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        best = next((t for key, t in tables.items() if key.startswith("cog_lut")), next(iter(tables.values()), None))
-        if best is not None:
-            k = best.meta["roi"]
-            plots.overlay(frame, best, truth=truth, path=out / "overlay.png",
-                          title=f"startrack demo: {best.meta['estimator']} {k}x{k}, {len(best)} detections")
-            files["overlay"] = str(out / "overlay.png")
-        crlb_curve = None
-        try:
-            from .theory import crlb
-
-            fgrid = np.geomspace(flux_range_e[0], flux_range_e[1], 30)
-            crlb_curve = (fgrid, np.asarray(crlb(fgrid, sigma_psf, read_noise_e), float))
-        except ImportError:  # pragma: no cover
-            pass
-        plots.error_vs_flux(tables, crlb=crlb_curve, path=out / "error_vs_flux.png",
-                            title=f"sigma_psf {sigma_psf} px, read noise {read_noise_e} e-")
-        files["error_vs_flux"] = str(out / "error_vs_flux.png")
-        for key, t in tables.items():
-            p = out / f"stars_{key.replace(' ', '_')}.csv"
-            t.to_csv(p)
-            files[f"stars {key}"] = str(p)
-        truth.to_csv(out / "truth.csv")
-        files["truth"] = str(out / "truth.csv")
-        summary = {"settings": settings, "camera": camera.describe(), "results": rows}
-        atomic_write_text(out / "summary.json", json.dumps(_json_null(summary), indent=2))
-        files["summary"] = str(out / "summary.json")
-    return {"rows": rows, "tables": tables, "frame": frame, "truth": truth, "camera": camera,
-            "settings": settings, "files": files}
 
 
 def _json_null(obj):

@@ -28,29 +28,7 @@ PSF sigma of a grid; :func:`find_lut` uses them when the settings match.
 
 from __future__ import annotations
 
-__all__ = [
-    "LUT_FORMAT_VERSION",
-    "Lut",
-    "LutFamily",
-    "model_lut",
-    "measured_lut",
-    "blind_lut",
-    "find_lut",
-    "load_lut",
-    "load_lut_family",
-    "shipped_luts",
-    "pool_axes",
-    "isotonic_increasing",
-    "phase_histogram",
-    "uniformity_chi2",
-    "blind_lut_rms_theory",
-    "blind_stars_needed",
-    "frame_offsets",
-    "frames_offsets",
-    "measured_lut_from_frames",
-    "blind_lut_from_frames",
-    "save_phase_histograms",
-]
+__all__ = ['LUT_FORMAT_VERSION', 'Lut', 'LutFamily', 'model_lut', 'measured_lut', 'blind_lut', 'find_lut', 'load_lut', 'load_lut_family', 'shipped_luts', 'pool_axes', 'isotonic_increasing', 'phase_histogram', 'uniformity_chi2', 'blind_lut_rms_theory', 'blind_stars_needed']
 
 import datetime as _dt
 import hashlib
@@ -61,11 +39,14 @@ import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-
 import numpy as np
+from startrack.errors import CalibrationError, ParameterError
+from startrack._validate import check_odd_roi, check_positive
+from startrack.table import to_jsonable
 
-from .errors import CalibrationError, ParameterError, check_odd_roi, check_positive
-from .table import to_jsonable
+
+
+
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +56,7 @@ KNOWN_FORMAT_VERSIONS = (1,)
 _FORMAT_TAG = "startrack-lut"
 
 #: folder of the LUTs shipped with the package
-CALIB_DIR = Path(__file__).resolve().parent / "calib"
+CALIB_DIR = Path(__file__).resolve().parents[1] / "calib"
 
 
 # ---------------------------------------------------------------------------
@@ -91,7 +72,7 @@ def _now_utc() -> str:
 
 def _version() -> str:
     try:
-        from . import __version__
+        from startrack._version import __version__
 
         return __version__
     except ImportError:  # pragma: no cover
@@ -278,7 +259,7 @@ class Lut:
         -------
         (corrected (n, 2), flags int64 (n,))
         """
-        from .flags import Flag
+        from startrack.flags import Flag
 
         arr = np.asarray(offsets)
         out = self.apply(arr)
@@ -360,7 +341,7 @@ def _checksum(arrays: dict, header: dict) -> str:
 
 
 def _save_pair(path, arrays: dict, header: dict):
-    from .table import atomic_write_bytes, atomic_write_text
+    from startrack.table import atomic_write_bytes, atomic_write_text
 
     stem = _stem(path)
     npz_path = stem.with_name(stem.name + ".npz")
@@ -651,7 +632,7 @@ def model_lut(
     paper's criterion (delta_tot monotonic on [-1/2, 1/2], sigma_psf >=
     ~0.425) is enforced by ``cog_lut``, not here.
     """
-    from .centroid import get_centroider
+    from startrack.registry import get_centroider
 
     roi = check_odd_roi("roi", roi, minimum=3)
     if psf is None:
@@ -1290,265 +1271,6 @@ def uniformity_chi2(offsets, bins: int = 20, value_range=(-0.5, 0.5)) -> dict:
         "n": n,
         "counts": counts.tolist(),
     }
-
-
-# ---------------------------------------------------------------------------
-# gathering offsets from frames
-# ---------------------------------------------------------------------------
-def frame_offsets(frame, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, truth=None, **process_kwargs) -> dict:
-    """Raw ROI-relative estimator offsets of the stars of one frame (for measured and blind LUTs).
-
-    Runs :func:`startrack.pipeline.process_frame` with the raw estimator and
-    no LUT, and returns the offsets of each star's estimate from its ROI
-    centre pixel.
-
-    Parameters
-    ----------
-    frame : ndarray (H, W)
-        The frame (ADU; as process_frame takes it).
-    estimator : str
-        Raw estimator (the one the LUT will correct).
-    roi : int
-        ROI size k.
-    sigma_psf : float, optional
-        Passed to process_frame (detection and estimator settings).
-    truth : Table, optional
-        The frame's truth table (x, y columns); with it the true offsets from
-        the same ROI centre pixel are returned for matched stars.
-    **process_kwargs
-        Further keywords of process_frame (background, threshold, ...).
-
-    Returns
-    -------
-    dict
-        ``measured`` (n, 2) (x, y) offsets in pixels, ``true`` (n, 2) or None,
-        ``centre`` (n, 2) ROI centre pixels, ``flags`` (n,), ``table`` (the
-        star table).
-    """
-    from . import pipeline
-
-    kw = dict(process_kwargs)
-    if sigma_psf is not None:
-        kw["sigma_psf"] = sigma_psf
-    table = pipeline.process_frame(frame, estimator=estimator, roi=roi, truth=truth, lut=None, **kw)
-    cx, cy = _roi_centres(table)
-    meas = np.stack([np.asarray(table["x"], float) - cx, np.asarray(table["y"], float) - cy], axis=1)
-    true = None
-    if truth is not None:
-        tx, ty = _true_positions(table)
-        true = np.stack([tx - cx, ty - cy], axis=1)
-    flags = np.asarray(table["flags"]) if "flags" in table else np.zeros(len(table), dtype=np.int64)
-    return {"measured": meas, "true": true, "centre": np.stack([cx, cy], axis=1), "flags": flags, "table": table}
-
-
-_CENTRE_COLUMNS = (("roi_x", "roi_y"), ("x_peak", "y_peak"), ("peak_x", "peak_y"), ("x_max", "y_max"), ("xc", "yc"))
-_TRUE_COLUMNS = (("truth_x", "truth_y"), ("x_true", "y_true"), ("true_x", "true_y"))
-
-
-def _roi_centres(table):
-    for cx, cy in _CENTRE_COLUMNS:
-        if cx in table and cy in table:
-            return np.asarray(table[cx], float), np.asarray(table[cy], float)
-    raise CalibrationError(
-        f"the star table has no ROI-centre columns (looked for {[c for c, _ in _CENTRE_COLUMNS]}); columns: {table.colnames}"
-    )
-
-
-def _true_positions(table):
-    for tx, ty in _TRUE_COLUMNS:
-        if tx in table and ty in table:
-            return np.asarray(table[tx], float), np.asarray(table[ty], float)
-    raise CalibrationError(f"the star table has no matched truth columns (x_true, y_true); columns: {table.colnames}")
-
-
-def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict:
-    """:func:`frame_offsets` over several frames, concatenated.
-
-    Parameters
-    ----------
-    frames : iterable of ndarray
-    truths : iterable of Table, optional
-        One truth table per frame.
-    exclude_flags : int, optional
-        Stars with any of these flag bits are left out (default: edge,
-        saturated, masked, blended, hot-pixel and the unusable bits).
-    **kwargs
-        Passed to :func:`frame_offsets`.
-
-    Returns
-    -------
-    dict
-        ``measured`` (n, 2), ``true`` (n, 2) or None, ``n_frames``, ``n_excluded``.
-    """
-    from .flags import BAD, Flag
-
-    if exclude_flags is None:
-        exclude_flags = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED | Flag.HOT_PIXEL)
-    frames = list(frames)
-    truths = [None] * len(frames) if truths is None else list(truths)
-    if len(truths) != len(frames):
-        raise ParameterError(f"`truths` must have one table per frame: {len(frames)} frames, {len(truths)} truth tables")
-    meas, true, n_ex = [], [], 0
-    for frame, truth in zip(frames, truths):  # per frame: each frame is processed on its own
-        r = frame_offsets(frame, truth=truth, **kwargs)
-        ok = (np.asarray(r["flags"], dtype=np.int64) & int(exclude_flags)) == 0
-        if r["true"] is not None:
-            ok &= np.all(np.isfinite(r["true"]), axis=1)
-        n_ex += int((~ok).sum())
-        meas.append(r["measured"][ok])
-        if r["true"] is not None:
-            true.append(r["true"][ok])
-    out_true = np.concatenate(true) if true and all(t is not None for t in truths) else None
-    return {
-        "measured": np.concatenate(meas) if meas else np.zeros((0, 2)),
-        "true": out_true,
-        "n_frames": len(frames),
-        "n_excluded": n_ex,
-    }
-
-
-def _read_frames(frames):
-    from .io import read_frame
-
-    out = []
-    for f in frames:  # per file: reading is inherently per item
-        out.append(read_frame(f) if isinstance(f, (str, Path)) else f)
-    return out
-
-
-def _read_truths(truths):
-    if truths is None:
-        return None
-    from .io import read_truth
-
-    return [read_truth(t) if isinstance(t, (str, Path)) else t for t in truths]
-
-
-def measured_lut_from_frames(
-    frames, truths, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, **lut_kwargs
-) -> Lut:
-    """A measured LUT from frames with truth tables (rendered frames, a lab scan).
-
-    Parameters
-    ----------
-    frames : iterable of ndarray or path
-    truths : iterable of Table or path (CSV with x, y)
-        One truth table per frame.
-    estimator, roi, sigma_psf
-        The raw estimator, ROI size and PSF radius given to
-        :func:`startrack.pipeline.process_frame`.
-    process : dict, optional
-        More keywords of process_frame (threshold, background ...).
-    **lut_kwargs
-        Keywords of :func:`measured_lut` (bins, true_range, smoothing ...).
-
-    Returns
-    -------
-    Lut
-        ``meta`` also records ``n_frames`` and ``n_excluded`` (flagged stars
-        left out).
-    """
-    frames = _read_frames(frames)
-    truths = _read_truths(truths)
-    if truths is None:
-        raise ParameterError("`truths` is required for a measured LUT (use blind_lut_from_frames without truth)")
-    got = frames_offsets(frames, truths, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
-    lut = measured_lut(got["measured"], got["true"], estimator=estimator, roi=roi, **lut_kwargs)
-    lut.meta.update(n_frames=got["n_frames"], n_excluded=got["n_excluded"])
-    return lut
-
-
-def blind_lut_from_frames(
-    frames, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, min_snr=None, **lut_kwargs
-):
-    """A blind LUT from star frames without truth, with its phase-flatness check.
-
-    Parameters
-    ----------
-    frames : iterable of ndarray or path
-    estimator, roi, sigma_psf, process
-        As in :func:`measured_lut_from_frames`.
-    min_snr : float, optional
-        Use only stars with ``snr`` (paper Eq. 29) at least this: faint stars
-        broaden the measured distribution (their noise is convolved into it).
-    **lut_kwargs
-        Keywords of :func:`blind_lut`.
-
-    Returns
-    -------
-    (Lut, dict)
-        The LUT and a report: ``before`` and ``after`` flatness
-        (:func:`uniformity_chi2` of the raw and corrected offsets of the same
-        stars, in-sample), and with two or more frames ``after_held_out``:
-        each frame corrected with the LUT made from the other frames, pooled
-        (an honest check: in-sample, a blind LUT is flat by construction).
-        ``offsets`` holds the raw offsets per frame.
-    """
-    frames = _read_frames(frames)
-    per_frame = []
-    from .flags import BAD, Flag
-
-    exclude = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED | Flag.HOT_PIXEL)
-    for fr in frames:  # per frame
-        r = frame_offsets(fr, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
-        ok = (np.asarray(r["flags"], dtype=np.int64) & exclude) == 0
-        if min_snr is not None and "snr" in r["table"]:
-            ok &= np.asarray(r["table"]["snr"], dtype=float) >= float(min_snr)
-        per_frame.append(r["measured"][ok])
-    allz = np.concatenate(per_frame) if per_frame else np.zeros((0, 2))
-    lut = blind_lut(allz, estimator=estimator, roi=roi, **lut_kwargs)
-    lut.meta.update(n_frames=len(frames), min_snr=min_snr)
-    report = {
-        "n_stars": int(allz.shape[0]),
-        "before": uniformity_chi2(allz),
-        "after": uniformity_chi2(lut.apply(allz)),
-        "offsets": per_frame,
-    }
-    if len(per_frame) >= 2:
-        held = []
-        kw = dict(lut_kwargs)
-        kw.setdefault("bootstrap", 0)
-        kw.setdefault("min_samples", 50)
-        for i in range(len(per_frame)):  # leave one frame out: one LUT per frame
-            rest = np.concatenate([z for j, z in enumerate(per_frame) if j != i])
-            held.append(blind_lut(rest, estimator=estimator, roi=roi, **kw).apply(per_frame[i]))
-        report["after_held_out"] = uniformity_chi2(np.concatenate(held))
-        report["held_out_offsets"] = held
-    return lut, report
-
-
-def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | None = None):
-    """Write a small PNG of phase histograms, one panel per entry of `panels` (label -> (n, 2) offsets).
-
-    Each panel shows the pooled x and y sub-pixel offsets in [-1/2, 1/2]
-    with the uniform expectation and the chi-square flatness statistic.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 2.6), sharey=True, squeeze=False)
-    for ax, (label, off) in zip(axes[0], panels.items()):
-        counts, edges = phase_histogram(off, bins)
-        st = uniformity_chi2(off, bins)
-        ax.stairs(counts, edges, fill=True, alpha=0.6)
-        ax.axhline(st["n"] / bins, color="k", lw=1, ls="--")
-        ax.set_title(f"{label}\nchi2/dof = {st['chi2_per_dof']:.2f}", fontsize=8)
-        ax.set_xlabel("sub-pixel offset (px)", fontsize=8)
-        ax.tick_params(labelsize=7)
-    axes[0][0].set_ylabel("stars x 2 axes", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=8)
-    fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    plt.close(fig)
-    from .table import atomic_write_bytes
-
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
 
 
 # ---------------------------------------------------------------------------

@@ -1,14 +1,20 @@
-"""The registry of centroid estimators (private; see startrack.centroid)."""
+"""The registry of centroid estimators: names, factories, entry points.
+
+The built-in estimators register themselves when :mod:`startrack.centroid` is
+imported (which ``import startrack`` does); third parties add theirs with
+:func:`register_centroider` or the ``startrack.centroiders`` entry-point group.
+"""
 
 from __future__ import annotations
+
+__all__ = ["CENTROIDERS", "register_centroider", "get_centroider"]
 
 import inspect
 from importlib import metadata
 
 import numpy as np
 
-from ..errors import ParameterError, ShapeError
-from ..flags import Flag
+from startrack.errors import ParameterError, ShapeError
 
 #: name -> factory. A factory is called with the estimator's settings as keywords
 #: and returns a callable ``est(rois, mask=None) -> (n, 2)``.
@@ -126,30 +132,3 @@ def get_centroider(name_or_callable, **settings):
         return factory(**settings)
     except TypeError as exc:
         raise ParameterError(f"bad settings for estimator {name!r}: {exc}") from None
-
-
-def estimate_with_flags(est, rois, mask=None):
-    """Run an estimator and return ``(xy, flags)``.
-
-    Estimators that know more about their failures expose
-    ``est.with_flags(rois, mask)``; for the others the flags are derived:
-    ALL_MASKED / NONPOSITIVE_SUM from the data, FIT_FAILED for any other NaN row,
-    LEFT_ROI for an estimate outside the ROI.
-    """
-    from ._batch import prepare
-
-    if hasattr(est, "with_flags"):
-        xy, flags = est.with_flags(rois, mask)
-    else:
-        xy = np.asarray(est(rois, mask=mask) if mask is not None else est(rois))
-        _, good, flags = prepare(rois, mask)
-        data = np.where(good, np.asarray(rois, dtype=float), 0.0)
-        nonpos = ~(data.sum(axis=(1, 2)) > 0) & ((flags & int(Flag.ALL_MASKED)) == 0)
-        flags = flags | np.where(nonpos, int(Flag.NONPOSITIVE_SUM), 0)
-        nanrow = np.isnan(xy).any(axis=1) & ((flags & (int(Flag.ALL_MASKED) | int(Flag.NONPOSITIVE_SUM))) == 0)
-        flags = flags | np.where(nanrow, int(Flag.FIT_FAILED), 0)
-    k = np.asarray(rois).shape[-1]
-    with np.errstate(invalid="ignore"):
-        left = (np.abs(xy) > k / 2).any(axis=1)
-    flags = np.asarray(flags, dtype=np.int64) | np.where(left, int(Flag.LEFT_ROI), 0)
-    return xy, flags

@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CatalogError, ParameterError, check_finite, check_nonnegative, check_positive
-from .table import Table
+from startrack.errors import CatalogError, ParameterError
+from startrack._validate import check_finite, check_nonnegative, check_positive
+from startrack.table import Table
 
 #: Photon flux of a V = 0 star above the atmosphere over the Johnson-Cousins V
 #: band, photons / s / m^2. From the Bessell, Castelli & Plez (1998, A&A 333,
@@ -58,7 +59,7 @@ assert _HEADER.itemsize == 28 and _RECORD.itemsize == 32
 
 def default_bsc5_path() -> Path:
     """Path of the packaged copy of the Yale Bright Star Catalogue (``startrack/data/bsc5``)."""
-    return Path(__file__).resolve().parent / "data" / "bsc5"
+    return Path(__file__).resolve().parents[1] / "data" / "bsc5"
 
 
 def read_bsc5(path=None, *, keep_deleted: bool = False) -> Table:

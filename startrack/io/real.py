@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FrameError
+from startrack.errors import FrameError
 
 #: sample types a real frame may have
 SUPPORTED_DTYPES = ("uint8", "uint16", "float32", "float64")
@@ -168,7 +168,7 @@ def epoch_from_name(name) -> float | None:
 
 def _read_raw(path: Path):
     """The stored image with its channels (OpenCV for PNG/TIFF, channels R first; io for FITS)."""
-    from . import io
+    from startrack.io import frames as io
 
     if path.suffix.lower() in (".fits", ".fit", ".fts"):
         return io.read_frame(path), 1
@@ -198,7 +198,7 @@ def check_real_frame(img, channels: int = None, *, name: str = "frame"):
         a channel count other than 1, 3 or 4, or an alpha channel that is not
         constant (a transparency mask, not a camera frame).
     """
-    from . import io
+    from startrack.io import frames as io
 
     a = np.asarray(img)
     if channels is None:

@@ -1,81 +1,19 @@
-"""PSF width from a frame: fit bright, unsaturated, isolated stars.
-
-:func:`estimate_sigma` finds the stars with :func:`startrack.pipeline.process_frame`
-(plain CoG, local background), keeps the bright ones that are unsaturated,
-away from the edge, not blended, without hot pixels and isolated from every
-other detection, and fits each with an axis-aligned pixel-integrated
-Gaussian (paper Eq. 4, separately in x and y) plus a constant background:
-
-    m_ij = A f(x_i; x0, sigma_x) f(y_j; y0, sigma_y) + b
-
-by least squares (:func:`scipy.optimize.least_squares`, one small fit per
-star: 6 parameters on a 9 x 9 stamp). The estimate is the median over the
-stars, per axis; the spread and the elongation are reported. This is what
-``--sigma-psf auto`` uses to choose the estimator settings and the LUT
-(with sigma = sqrt(sigma_x sigma_y)).
-
-The tetra3 frames give sigma of about 0.55-0.6 px, slightly elongated.
-"""
+"""PSF width of a frame: detect bright isolated stars and fit them (``sigma_psf='auto'``)."""
 
 from __future__ import annotations
 
-__all__ = ["estimate_sigma", "fit_star"]
+__all__ = ['estimate_sigma']
 
 import logging
-
+from startrack.psf.width import fit_star
 import numpy as np
-
-from .errors import FrameError, ParameterError, ShapeError, check_odd_roi, check_positive
-from .psf import pixel_integrated_gaussian
+from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack._validate import check_odd_roi, check_positive
 
 log = logging.getLogger(__name__)
 
 
-def _model(p, k):
-    amp, x0, y0, sx, sy, b = p
-    c = np.arange(k) - k // 2
-    return amp * np.outer(pixel_integrated_gaussian(c, y0, sy), pixel_integrated_gaussian(c, x0, sx)) + b
 
-
-def fit_star(stamp, *, sigma0: float = 0.7):
-    """Fit one stamp with A f(x; x0, sx) f(y; y0, sy) + b.
-
-    Parameters
-    ----------
-    stamp : ndarray (k, k)
-        Pixels around a star (any units), centred on its brightest pixel.
-    sigma0 : float
-        Starting width, px.
-
-    Returns
-    -------
-    ndarray of shape (6,)
-        (A, x0, y0, sigma_x, sigma_y, b): amplitude (total flux), centre
-        offsets from the stamp centre (px), widths (px), background. NaN when
-        the fit fails or leaves the stamp.
-    """
-    from scipy.optimize import least_squares
-
-    s = np.asarray(stamp, dtype=float)
-    if s.ndim != 2 or s.shape[0] != s.shape[1] or s.shape[0] % 2 == 0:
-        raise ShapeError(f"`stamp` must be a square (k, k) array with k odd, got shape {s.shape}")
-    k = s.shape[0]
-    b0 = float(np.median(np.concatenate([s[0], s[-1], s[:, 0], s[:, -1]])))
-    amp0 = float(max((s - b0).sum(), 1e-9))
-    p0 = np.array([amp0, 0.0, 0.0, sigma0, sigma0, b0])
-    lo = [0.0, -1.5, -1.5, 0.15, 0.15, -np.inf]
-    hi = [np.inf, 1.5, 1.5, k / 2.0, k / 2.0, np.inf]
-    try:
-        sol = least_squares(lambda p: (_model(p, k) - s).ravel(), p0, bounds=(lo, hi), x_scale="jac")
-    except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - degenerate stamps
-        return np.full(6, np.nan)
-    if not sol.success:
-        return np.full(6, np.nan)
-    p = sol.x
-    # a width on its bound is no measurement
-    if np.any(np.isclose(p[3:5], [lo[3], lo[4]])) or np.any(np.isclose(p[3:5], [hi[3], hi[4]])):
-        return np.full(6, np.nan)
-    return p
 
 
 def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_snr: float = 15.0,
@@ -128,9 +66,9 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     (the constant ``b`` absorbs the local background). One least-squares fit
     per star: an inherently per-item loop over at most `n_stars` stars.
     """
-    from .detect import default_saturation
-    from .flags import BAD, Flag
-    from .pipeline import process_frame
+    from startrack.acquire.core import default_saturation
+    from startrack.flags import BAD, Flag
+    from startrack.pipeline.core import process_frame
 
     k = check_odd_roi("stamp", stamp, minimum=5)
     check_positive("n_stars", n_stars)

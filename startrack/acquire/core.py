@@ -57,8 +57,9 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import FrameError, ParameterError, ShapeError, check_choice, check_nonnegative, check_odd_roi, check_positive
-from .flags import Flag
+from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
+from startrack.flags import Flag
 
 #: A Gaussian's sigma from its interquartile range: IQR = 2 * 0.67449 sigma.
 _IQR_TO_SIGMA = 1.0 / (2.0 * 0.6744897501960817)

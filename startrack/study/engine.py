@@ -19,8 +19,8 @@ import operator
 
 import numpy as np
 
-from .errors import StartrackError, StudyError
-from .psf import PixelGaussian
+from startrack.errors import StartrackError, StudyError
+from startrack.psf.models import PixelGaussian
 
 #: Names a settings expression may use (values of the cell).
 CELL_NAMES = ("sigma_psf", "n_photons", "roi", "read_noise_e")
@@ -77,7 +77,7 @@ def eval_setting(expr: str, cell: dict):
 
 
 def _factory_params(name: str):
-    from .centroid import CENTROIDERS
+    from startrack.centroid import CENTROIDERS
 
     factory = CENTROIDERS[name]
     try:
@@ -113,7 +113,7 @@ def resolve_settings(name: str, settings: dict, cell: dict) -> dict:
 
 def build_estimator(name: str, settings: dict, cell: dict):
     """Return ``(estimator, None)`` or ``(None, reason)`` when the estimator refuses the cell."""
-    from .centroid import get_centroider
+    from startrack.registry import get_centroider
 
     try:
         s = resolve_settings(name, settings, cell)
@@ -269,9 +269,9 @@ def run_frame_task(cfg: dict, task: dict) -> dict:
     counts in ``n_failed``. Python loop over frames (each frame is a full
     pipeline run).
     """
-    from .detector import Detector
-    from .pipeline import process_frame
-    from .render import random_stars, render
+    from startrack.detector import Detector
+    from startrack.pipeline.core import process_frame
+    from startrack.rendering.core import random_stars, render
 
     sigma, n_ph, rn = task["sigma_psf"], task["n_photons"], task["read_noise_e"]
     rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])

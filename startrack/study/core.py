@@ -76,9 +76,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _study_engine as _eng
-from .errors import StudyError
-from .table import Table, atomic_write_text
+from startrack.study import engine as _eng
+from startrack.errors import StudyError
+from startrack.table import Table, atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -356,7 +356,7 @@ def _check_estimators(cfg: StudyConfig) -> dict:
 
     Raises StudyError for an unknown name or for settings refused by every cell.
     """
-    from .centroid import CENTROIDERS, get_centroider
+    from startrack.centroid import CENTROIDERS, get_centroider
 
     refused = {}
     for spec in cfg.estimators:
@@ -631,7 +631,7 @@ def load_study(out_dir) -> StudyResult:
 
 def _theory(cfg: StudyConfig):
     try:
-        from . import theory
+        from startrack import theory
     except ImportError:  # pragma: no cover - the theory module ships with the package
         log.warning("startrack.theory is not available: theory_error and crlb are NaN")
         return None

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from .errors import check_finite, check_odd_roi, check_positive
+from startrack._validate import check_finite, check_odd_roi, check_positive
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
@@ -274,7 +274,7 @@ class Airy(PSF):
         else:
             s = self.samples
             if not (isinstance(s, (int, np.integer)) and 1 <= s <= 256):
-                from .errors import ParameterError
+                from startrack.errors import ParameterError
 
                 raise ParameterError(f"`samples` must be an integer from 1 to 256, got {s!r}")
         object.__setattr__(self, "samples", int(s))
@@ -446,7 +446,7 @@ class ImagePSF(PSF):
     def __init__(self, image, oversampling: int, *, centre=None, total: float = 1.0):
         from scipy import ndimage
 
-        from .errors import ParameterError, ShapeError
+        from startrack.errors import ParameterError, ShapeError
 
         img = np.array(image, dtype=float)
         if img.ndim != 2 or min(img.shape) < 2:

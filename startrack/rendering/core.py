@@ -41,11 +41,12 @@ import logging
 
 import numpy as np
 
-from .detector import Detector
-from .errors import ParameterError, ShapeError, check_finite, check_nonnegative, check_positive, check_frame_shape
-from .flags import Flag
-from .psf import PSF, Airy, ImagePSF, PixelGaussian
-from .table import Table
+from startrack.detector import Detector
+from startrack.errors import ParameterError, ShapeError
+from startrack._validate import check_finite, check_nonnegative, check_positive, check_frame_shape
+from startrack.flags import Flag
+from startrack.psf.models import PSF, Airy, ImagePSF, PixelGaussian
+from startrack.table import Table
 
 log = logging.getLogger(__name__)
 
@@ -367,8 +368,8 @@ def stars_from_catalog(
     Table
         ``id``, ``x``, ``y``, ``flux_e``, ``mag``, ``ra``, ``dec``, brightest first.
     """
-    from .camera import Camera
-    from .catalog import V_ZERO_POINT_PHOTONS, apply_proper_motion, mag_to_electrons
+    from startrack.camera import Camera
+    from startrack.sky.catalog import V_ZERO_POINT_PHOTONS, apply_proper_motion, mag_to_electrons
 
     if not isinstance(camera, Camera):
         raise ParameterError(f"`camera` must be a Camera, got {type(camera).__name__}")
@@ -440,7 +441,7 @@ def _seed(seed):
 
 def _version():
     try:
-        from . import __version__
+        from startrack._version import __version__
 
         return __version__
     except ImportError:  # pragma: no cover
@@ -520,8 +521,8 @@ def render_sky_field(
     `catalog` is ``"bsc5"`` (the packaged copy) or a path to a BSC5-format
     file; `attitude` is (ra_deg, dec_deg, roll_deg) or a dict/matrix/quaternion.
     """
-    from .camera import as_attitude_matrix, matrix_to_quaternion, radecroll_from_matrix
-    from .catalog import read_bsc5
+    from startrack.sky.rotations import as_attitude_matrix, matrix_to_quaternion, radecroll_from_matrix
+    from startrack.sky.catalog import read_bsc5
 
     cat = read_bsc5(None if catalog == "bsc5" else catalog)
     R = as_attitude_matrix(attitude)
@@ -554,7 +555,7 @@ def rerender(settings: dict):
     -------
     frame, truth, settings
     """
-    from .camera import Camera
+    from startrack.camera import Camera
 
     if not isinstance(settings, dict) or "kind" not in settings:
         raise ParameterError("`settings` must be a render settings dict with a 'kind' key (from a sidecar)")
@@ -592,12 +593,12 @@ def save_render(path, frame, truth: Table, settings: dict):
     """
     from pathlib import Path
 
-    from . import io
+    from startrack.io import files as io_files, frames as io_frames
 
     path = Path(path)
-    truth_path, side_path = io.sidecar_paths(path)
+    truth_path, side_path = io_files.sidecar_paths(path)
     settings = dict(settings, frame=path.name, truth=truth_path.name)
-    io.write_frame(path, frame)
-    io.write_truth(truth_path, truth)
-    io.write_sidecar(side_path, settings)
+    io_frames.write_frame(path, frame)
+    io_files.write_truth(truth_path, truth)
+    io_files.write_sidecar(side_path, settings)
     return path, truth_path, side_path

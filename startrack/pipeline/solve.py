@@ -1,0 +1,122 @@
+"""Solving frames and star tables: detection and centroiding, then identification and attitude."""
+
+from __future__ import annotations
+
+__all__ = ['solve_stars', 'solve_frame']
+
+from startrack.attitude.core import SolveResult, identify
+import numpy as np
+from startrack.errors import ParameterError, ShapeError
+from startrack.table import Table
+
+
+#: star flags that keep a detection out of the attitude fit (it may still be matched)
+def _default_fit_exclude():
+    from startrack.flags import BAD, Flag
+
+    return int(Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL | BAD)
+
+
+def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_exclude=None,
+                **kwargs) -> SolveResult:
+    """Lost-in-space solve from a star table (the output of :func:`startrack.pipeline.process_frame`).
+
+    Parameters
+    ----------
+    stars : Table
+        Columns ``x``, ``y`` (px) and optionally ``flux_e`` (rows are sorted
+        brightest first by it) and ``flags``.
+    shape : (int, int)
+        Frame shape (H, W).
+    fov_deg : float
+        Nominal horizontal field of view, degrees (None with a calibrated ``lens=``, see :func:`identify`).
+    max_stars : int, optional
+        Use at most this many of the brightest stars.
+    fit_exclude : int, optional
+        Flag bits that keep a star out of the attitude fit (default: saturated,
+        edge, blended, hot pixel and unusable centroids). Such stars still
+        count for identification.
+    **kwargs
+        Passed to :func:`identify`.
+
+    Returns
+    -------
+    SolveResult
+        ``matches["det_index"]`` refers to rows of `stars`.
+    """
+    for c in ("x", "y"):
+        if c not in stars:
+            raise ParameterError(f"`stars` needs columns 'x' and 'y'; it has {stars.colnames}")
+    n = len(stars)
+    order = np.arange(n)
+    if "flux_e" in stars and n:
+        flux = np.asarray(stars["flux_e"], dtype=float)
+        order = np.argsort(-np.where(np.isfinite(flux), flux, -np.inf), kind="stable")
+    order = order[: int(max_stars)]
+    xy = np.column_stack([stars["x"], stars["y"]]).astype(float)[order]
+    if "flags" in stars:
+        excl = _default_fit_exclude() if fit_exclude is None else int(fit_exclude)
+        mask = (np.asarray(stars["flags"]).astype(np.int64)[order] & excl) == 0
+    else:
+        mask = None
+    res = identify(xy, shape, fov_deg, fit_mask=mask, **kwargs)
+    if len(res.matches):
+        res.matches["det_index"] = order[res.matches["det_index"]]
+    return res
+
+
+def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf=None, threshold: float = 5.0,
+                background: str = "local", epoch=None, saturation=None, process_kw=None, elliptical_psf: bool = False,
+                **kwargs):
+    """Detect, centroid and solve a frame: :func:`startrack.pipeline.process_frame` then :func:`solve_stars`.
+
+    Parameters
+    ----------
+    frame : ndarray (H, W)
+        The frame (see :mod:`startrack.realframe` to read real ones).
+    fov_deg : float
+        Nominal horizontal field of view, degrees. May be None when a
+        calibrated camera is given as ``lens=`` (passed to :func:`identify`:
+        identification through it, then only the attitude is fitted).
+    estimator, roi, sigma_psf, threshold, background :
+        Passed to ``process_frame``. ``sigma_psf="auto"`` estimates it from
+        the frame (:func:`startrack.psf_fit.estimate_sigma`): the geometric
+        mean of sigma_x and sigma_y, or with `elliptical_psf` the pair
+        (sigma_x, sigma_y), which the estimators with an elliptical model
+        use (``mle``, ``lsq``, ``cog_lut``; the others get the mean). A pair
+        may also be given directly.
+    epoch : float, optional
+        Frame epoch for proper motion, decimal years.
+    saturation : float, optional
+        Saturation level of the frame (ADU), passed to ``process_frame`` when given.
+    process_kw : dict, optional
+        More ``process_frame`` settings.
+    **kwargs
+        Passed to :func:`identify` (``lens``, ``mag_limit``, ``min_matches``, ...).
+
+    Returns
+    -------
+    result : SolveResult
+    stars : Table
+        The star table the solve used.
+    """
+    from startrack.pipeline.core import process_frame
+
+    frame = np.asarray(frame)
+    if frame.ndim != 2:
+        raise ShapeError(f"`frame` must be a 2-D (H, W) array, got shape {frame.shape}")
+    pk = dict(process_kw or {})
+    if isinstance(sigma_psf, str):
+        if sigma_psf != "auto":
+            raise ParameterError(f"`sigma_psf` must be a number or 'auto', got {sigma_psf!r}")
+        from startrack.pipeline.sigma import estimate_sigma
+
+        sx, sy, _ = estimate_sigma(frame, saturation=saturation)
+        sigma_psf = (float(sx), float(sy)) if elliptical_psf else float(np.sqrt(sx * sy))
+    if saturation is not None:
+        pk.setdefault("saturation", saturation)
+    if sigma_psf is not None:
+        pk["sigma_psf"] = sigma_psf
+    stars = process_frame(frame, estimator=estimator, roi=roi, threshold=threshold, background=background, **pk)
+    res = solve_stars(stars, frame.shape, fov_deg, epoch=epoch, **kwargs)
+    return res, stars

@@ -1,0 +1,8 @@
+"""Point-spread functions: the pixel-integrated Gaussian (paper Eq. 4), Airy, image PSFs, and width fits."""
+
+from __future__ import annotations
+
+from .models import PSF, PixelGaussian, Airy, ImagePSF, pixel_integrated_gaussian, pixel_integrated_gaussian_deriv  # noqa: F401
+from .width import fit_star  # noqa: F401
+
+__all__ = ['PSF', 'PixelGaussian', 'Airy', 'ImagePSF', 'pixel_integrated_gaussian', 'pixel_integrated_gaussian_deriv', 'fit_star']

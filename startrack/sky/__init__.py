@@ -1,0 +1,8 @@
+"""The sky: star catalogues, proper motion, magnitudes, and attitude rotations."""
+
+from __future__ import annotations
+
+from .catalog import read_bsc5, default_bsc5_path, apply_proper_motion, radec_to_vectors, vectors_to_radec, stars_in_cone, mag_to_electrons, V_ZERO_POINT_PHOTONS  # noqa: F401
+from .rotations import attitude_matrix, radecroll_from_matrix, quaternion_to_matrix, matrix_to_quaternion, as_attitude_matrix  # noqa: F401
+
+__all__ = ['read_bsc5', 'default_bsc5_path', 'apply_proper_motion', 'radec_to_vectors', 'vectors_to_radec', 'stars_in_cone', 'mag_to_electrons', 'V_ZERO_POINT_PHOTONS', 'attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']

@@ -1,0 +1,7 @@
+"""Monte Carlo studies of centroid accuracy: configuration, engine, schedulers (local, Dask), aggregation."""
+
+from __future__ import annotations
+
+from .core import SCENARIOS, EstimatorSpec, StudyConfig, StudyResult, grid, run_study, load_study, find_minima, simulate_errors, load_config_toml  # noqa: F401
+
+__all__ = ['SCENARIOS', 'EstimatorSpec', 'StudyConfig', 'StudyResult', 'grid', 'run_study', 'load_study', 'find_minima', 'simulate_errors', 'load_config_toml']
