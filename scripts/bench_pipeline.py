@@ -42,9 +42,9 @@ cv2.setNumThreads(1)
 from startrack.camera import Camera
 from startrack.detector import Detector
 from startrack.pipeline.core import match_to_truth, process_frame
-from startrack.table import to_jsonable
 from startrack.psf.models import PixelGaussian
 from startrack.rendering.core import render_field
+from startrack.table import to_jsonable
 
 
 def timed(fn, repeats):

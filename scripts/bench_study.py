@@ -17,7 +17,7 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 from startrack.study.core import StudyConfig, run_study
 

@@ -121,13 +121,14 @@ def _apply_lut(table, lut):
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
     import cv2
 
-    from startrack.lut.core import blind_lut
-
-    from startrack import attitude as A
+    from startrack.attitude import core as A
+    from startrack.attitude import starid
     from startrack.flags import BAD, Flag
+    from startrack.io.real import read_real_frame
+    from startrack.lut.core import blind_lut
+    from startrack.pipeline import solve_frame
     from startrack.pipeline.core import process_frame
     from startrack.pipeline.sigma import estimate_sigma
-    from startrack.io.real import read_real_frame
 
     cv2.setNumThreads(1)
     exclude = int(BAD | Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL)
@@ -366,7 +367,7 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
     Prints (and returns as a dict) the numbers quoted in notes/issue8.md, section "Elliptical PSF and the
     residual floor". Each test uses the same 65 common stars and the per-frame attitude + f + k1 fit.
     """
-    from startrack import attitude as A
+    from startrack.attitude import core as A
     from startrack.sky.catalog import read_bsc5
 
     out = {}

@@ -16,12 +16,20 @@ from __future__ import annotations
 import importlib
 
 from startrack._version import __version__
-
-from startrack.errors import CalibrationError, CatalogError, FrameError, ParameterError, ShapeError, SolveError, StartrackError, StudyError
+from startrack.centroid import CENTROIDERS, estimate_with_flags, get_centroider, register_centroider
+from startrack.errors import (
+    CalibrationError,
+    CatalogError,
+    FrameError,
+    ParameterError,
+    ShapeError,
+    SolveError,
+    StartrackError,
+    StudyError,
+)
 from startrack.flags import Flag
 from startrack.psf.models import PSF, Airy, ImagePSF, PixelGaussian
 from startrack.table import Table
-from startrack.centroid import CENTROIDERS, estimate_with_flags, get_centroider, register_centroider
 
 #: public name -> module it lives in (loaded on first access, PEP 562)
 _LAZY = {

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 __all__ = ['check_positive', 'check_nonnegative', 'check_finite', 'check_odd_roi', 'check_choice', 'check_frame_shape', 'check_points']
 
-from startrack.errors import ParameterError, ShapeError
 import numpy as np
+
+from startrack.errors import ParameterError, ShapeError
 
 
 def _fmt(value):

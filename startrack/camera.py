@@ -24,11 +24,12 @@ from __future__ import annotations
 
 __all__ = ['Camera']
 
-from startrack.sky.rotations import as_attitude_matrix
 import numpy as np
-from startrack.sky.catalog import radec_to_vectors, vectors_to_radec
+
+from startrack._validate import check_choice, check_finite, check_frame_shape, check_points, check_positive
 from startrack.errors import ParameterError, ShapeError
-from startrack._validate import check_choice, check_finite, check_positive, check_frame_shape, check_points
+from startrack.sky.catalog import radec_to_vectors, vectors_to_radec
+from startrack.sky.rotations import as_attitude_matrix
 
 
 class Camera:
@@ -125,7 +126,7 @@ class Camera:
 
     # -- constructors and description ------------------------------------
     @classmethod
-    def from_fov(cls, fov_deg: float, shape, axis: str = "x", *, pixel_pitch_um=None, **kwargs) -> "Camera":
+    def from_fov(cls, fov_deg: float, shape, axis: str = "x", *, pixel_pitch_um=None, **kwargs) -> Camera:
         """Camera of field of view `fov_deg` (degrees) across `axis` of a frame of `shape` (H, W).
 
         The focal length is f = (N / 2) / tan(fov / 2) pixels, with N = W for
@@ -197,7 +198,7 @@ class Camera:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Camera":
+    def from_dict(cls, d: dict) -> Camera:
         """Camera from :meth:`describe` output."""
         return cls(
             shape=d["shape"],

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 __all__ = ['run_demo']
 
+import numpy as np
+
 from startrack.pipeline.compare import DEMO_ESTIMATORS, compare_estimators
 from startrack.pipeline.core import _json_null
-import numpy as np
 
 
 def run_demo(*, shape=(1024, 1024), n_stars: int = 100, sigma_psf: float = 0.6, read_noise_e: float = 10.0,

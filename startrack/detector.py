@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_positive
 from startrack.errors import ParameterError, ShapeError
-from startrack._validate import check_finite, check_nonnegative, check_positive, check_frame_shape
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,7 +235,7 @@ class Detector:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Detector":
+    def from_dict(cls, d: dict) -> Detector:
         """Detector from :meth:`describe` output (a scalar background only)."""
         kw = {k: v for k, v in d.items() if k != "type"}
         if isinstance(kw.get("background_e"), dict):

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 __all__ = ["overlay", "error_vs_flux", "save_figure"]
 
+import io as _io
 from pathlib import Path
 
-import io as _io
-from startrack.lut.core import phase_histogram, uniformity_chi2
 import numpy as np
 
 from startrack.flags import Flag, describe
+from startrack.lut.core import phase_histogram, uniformity_chi2
 
 
 def _figure(figsize):

@@ -91,14 +91,14 @@ class Table:
         """A shallow copy of the column mapping."""
         return dict(self._cols)
 
-    def copy(self) -> "Table":
+    def copy(self) -> Table:
         return Table({k: v.copy() for k, v in self._cols.items()}, self.meta)
 
     def xy(self) -> np.ndarray:
         """(n, 2) array of the x and y columns, in pixels."""
         return np.stack([self["x"], self["y"]], axis=1).astype(float)
 
-    def sorted(self, by: str, *, descending: bool = False) -> "Table":
+    def sorted(self, by: str, *, descending: bool = False) -> Table:
         """A new table sorted by column `by` (stable; NaN last)."""
         v = self[by]
         order = np.argsort(-v if descending else v, kind="stable")
@@ -130,7 +130,7 @@ class Table:
         return None
 
     @classmethod
-    def from_csv(cls, path, *, required=()) -> "Table":
+    def from_csv(cls, path, *, required=()) -> Table:
         """Read a CSV written by :meth:`to_csv` (numeric columns become float or int).
 
         Raises ParameterError naming any `required` column that is missing.

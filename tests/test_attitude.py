@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 from startrack.attitude import core as A
 from startrack.attitude import starid
 from startrack.camera import Camera
-from startrack.sky.rotations import attitude_matrix, radecroll_from_matrix
 from startrack.errors import ParameterError, ShapeError, SolveError
+from startrack.sky.rotations import attitude_matrix, radecroll_from_matrix
 
 SHAPE = (768, 1024)
 FOV = 11.425

@@ -12,11 +12,24 @@ import os
 import numpy as np
 import pytest
 
-from startrack.lut import core as cal
-from startrack.lut.core import Lut, blind_lut, blind_lut_rms_theory, blind_stars_needed, find_lut, isotonic_increasing, load_lut, load_lut_family, measured_lut, model_lut, shipped_luts, uniformity_chi2
 from startrack.centroid import cog, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
+from startrack.lut import core as cal
+from startrack.lut.core import (
+    Lut,
+    blind_lut,
+    blind_lut_rms_theory,
+    blind_stars_needed,
+    find_lut,
+    isotonic_increasing,
+    load_lut,
+    load_lut_family,
+    measured_lut,
+    model_lut,
+    shipped_luts,
+    uniformity_chi2,
+)
 from startrack.psf.models import Airy, PixelGaussian
 
 

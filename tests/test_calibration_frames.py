@@ -7,12 +7,12 @@ import glob
 import numpy as np
 import pytest
 
-from startrack.lut.core import blind_lut, load_lut, measured_lut, model_lut, uniformity_chi2
-from startrack.pipeline.luts import blind_lut_from_frames, frames_offsets, measured_lut_from_frames
-from startrack.plots import save_phase_histograms
 from startrack.detector import Detector
 from startrack.flags import BAD
+from startrack.lut.core import blind_lut, load_lut, measured_lut, model_lut, uniformity_chi2
 from startrack.pipeline.core import process_frame
+from startrack.pipeline.luts import blind_lut_from_frames, frames_offsets, measured_lut_from_frames
+from startrack.plots import save_phase_histograms
 from startrack.psf.models import PixelGaussian
 from startrack.rendering.core import random_stars, render
 
@@ -125,8 +125,8 @@ def test_wrong_sigma_frames_measured_and_blind_remove_the_bias():
 
 def test_cli_calibrate_model_measured_blind(tmp_path, capsys):
     from startrack.cli import main
-    from startrack.io.frames import write_frame
     from startrack.io.files import write_truth
+    from startrack.io.frames import write_frame
 
     frames, truths = make_frames(PSF06, 3, seed=70)
     fpaths, tpaths = [], []

@@ -2,13 +2,18 @@
 
 import numpy as np
 import pytest
-
 from conftest import bright_peaks
 
 from startrack.camera import Camera
-from startrack.sky.rotations import as_attitude_matrix, attitude_matrix, matrix_to_quaternion, quaternion_to_matrix, radecroll_from_matrix
-from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
 from startrack.errors import ParameterError, ShapeError
+from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
+from startrack.sky.rotations import (
+    as_attitude_matrix,
+    attitude_matrix,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    radecroll_from_matrix,
+)
 
 SHAPE = (768, 1024)
 ALT40 = dict(ra=172.3689268775693, dec=57.64932646183326, roll=303.4219960334409, fov=11.425367052646354)

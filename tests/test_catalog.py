@@ -3,8 +3,17 @@
 import numpy as np
 import pytest
 
-from startrack.sky.catalog import V_ZERO_POINT_PHOTONS, apply_proper_motion, default_bsc5_path, mag_to_electrons, radec_to_vectors, read_bsc5, stars_in_cone, vectors_to_radec
 from startrack.errors import CatalogError, ParameterError
+from startrack.sky.catalog import (
+    V_ZERO_POINT_PHOTONS,
+    apply_proper_motion,
+    default_bsc5_path,
+    mag_to_electrons,
+    radec_to_vectors,
+    read_bsc5,
+    stars_in_cone,
+    vectors_to_radec,
+)
 
 
 @pytest.fixture(scope="module")

@@ -141,8 +141,8 @@ def test_tracking_with_predictions_off_by_a_fifth_of_a_pixel(frames, name):
 
 def test_catalogue_field_angles_match_catalogue_separations():
     """Angles between stars of a rendered BSC field, through the pipeline, within 0.1 arcsec."""
-    from startrack.sky.catalog import radec_to_vectors, read_bsc5
     from startrack.rendering.core import stars_from_catalog
+    from startrack.sky.catalog import radec_to_vectors, read_bsc5
 
     shape = (1024, 1024)
     cam = Camera.from_fov(6.0, shape)

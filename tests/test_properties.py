@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from startrack.lut.core import find_lut
 from startrack.camera import Camera
 from startrack.centroid import cog, get_centroider
+from startrack.lut.core import find_lut
 from startrack.psf.models import PixelGaussian, pixel_integrated_gaussian
 from startrack.table import Table
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack.pipeline.sigma import estimate_sigma
 from startrack.psf.models import pixel_integrated_gaussian
 from startrack.psf.width import _model, fit_star
-from startrack.pipeline.sigma import estimate_sigma
 
 
 def _frame(sx, sy, *, n=40, shape=(400, 400), flux=(2e4, 8e4), bg=500.0, noise=5.0, rng=0):

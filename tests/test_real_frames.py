@@ -14,10 +14,10 @@ import pytest
 
 from startrack.attitude import core as A
 from startrack.attitude import starid
-from startrack.pipeline import solve_frame
-from startrack.sky.rotations import attitude_matrix
 from startrack.errors import FrameError
 from startrack.io.real import check_real_frame, epoch_from_name, inspect_bits, read_real_frame
+from startrack.pipeline import solve_frame
+from startrack.sky.rotations import attitude_matrix
 
 pytestmark = pytest.mark.realdata
 

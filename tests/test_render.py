@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from conftest import bright_peaks
 from scipy import stats
 
@@ -12,7 +11,15 @@ from startrack.detector import Detector
 from startrack.errors import ParameterError
 from startrack.flags import Flag
 from startrack.psf.models import Airy, PixelGaussian, pixel_integrated_gaussian
-from startrack.rendering.core import random_stars, render, render_field, render_sky, render_sky_field, rerender, save_render
+from startrack.rendering.core import (
+    random_stars,
+    render,
+    render_field,
+    render_sky,
+    render_sky_field,
+    rerender,
+    save_render,
+)
 from startrack.sky.catalog import read_bsc5
 from startrack.table import Table
 

@@ -10,7 +10,15 @@ import pytest
 from startrack import theory
 from startrack.cli import main
 from startrack.errors import StudyError
-from startrack.study.core import StudyConfig, find_minima, grid, load_config_toml, load_study, run_study, simulate_errors
+from startrack.study.core import (
+    StudyConfig,
+    find_minima,
+    grid,
+    load_config_toml,
+    load_study,
+    run_study,
+    simulate_errors,
+)
 from startrack.study.engine import eval_setting
 from startrack.table import Table
 

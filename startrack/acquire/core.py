@@ -57,8 +57,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
+from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack.flags import Flag
 
 #: A Gaussian's sigma from its interquartile range: IQR = 2 * 0.67449 sigma.

@@ -109,17 +109,17 @@ import dataclasses
 import itertools
 import logging
 import time
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_points, check_positive
 from startrack.attitude import starid as _starid
 from startrack.camera import Camera
-from startrack.sky.rotations import radecroll_from_matrix
-from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
 from startrack.errors import ParameterError, ShapeError, SolveError
-from startrack._validate import check_finite, check_nonnegative, check_positive, check_frame_shape, check_points
+from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
+from startrack.sky.rotations import radecroll_from_matrix
 from startrack.table import Table
-
-
 
 log = logging.getLogger(__name__)
 
@@ -363,13 +363,13 @@ class Lens:
     shape: tuple
 
     @classmethod
-    def from_fov(cls, fov_deg: float, shape) -> "Lens":
+    def from_fov(cls, fov_deg: float, shape) -> Lens:
         """Undistorted lens of horizontal field of view `fov_deg` (outer pixel edges) for `shape` (H, W)."""
         h, w = shape
         f = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
         return cls(float(f), 0.0, (w - 1) / 2.0, (h - 1) / 2.0, (int(h), int(w)))
 
-    def replace(self, **kw) -> "Lens":
+    def replace(self, **kw) -> Lens:
         return dataclasses.replace(self, **kw)
 
     def project(self, v) -> np.ndarray:

@@ -26,14 +26,14 @@ mle            maximum likelihood, Poisson + read noise       sigma_psf, read_no
 
 from __future__ import annotations
 
-from startrack.registry import CENTROIDERS, get_centroider, register_centroider
-from startrack.centroid.contract import estimate_with_flags
 from startrack.centroid.cog import CogThreshold, cog
+from startrack.centroid.contract import estimate_with_flags
 from startrack.centroid.corrected import CogLinear, CogLut
 from startrack.centroid.fit import ILSQF, Lsq
 from startrack.centroid.iwcog import IWCog
 from startrack.centroid.mle import Mle
 from startrack.centroid.regression import GaussRegression
+from startrack.registry import CENTROIDERS, get_centroider, register_centroider
 
 __all__ = [
     "CENTROIDERS",

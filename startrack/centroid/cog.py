@@ -6,10 +6,10 @@ __all__ = ["cog", "CogThreshold"]
 
 import numpy as np
 
-from startrack.errors import ParameterError
 from startrack._validate import check_nonnegative, check_positive
-from startrack.flags import Flag
 from startrack.centroid._batch import EstimatorBase, pixel_coords, prepare
+from startrack.errors import ParameterError
+from startrack.flags import Flag
 
 
 def cog_with_flags(rois, mask=None):

@@ -8,11 +8,11 @@ import logging
 
 import numpy as np
 
-from startrack.errors import CalibrationError, ParameterError
 from startrack._validate import check_odd_roi, check_positive
-from startrack.flags import Flag
 from startrack.centroid._batch import EstimatorBase, as_roi_batch
 from startrack.centroid.cog import cog_with_flags
+from startrack.errors import CalibrationError, ParameterError
+from startrack.flags import Flag
 
 _log = logging.getLogger(__name__)
 

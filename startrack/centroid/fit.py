@@ -15,11 +15,11 @@ __all__ = ["ILSQF", "Lsq", "separable_fit"]
 
 import numpy as np
 
-from startrack.errors import ParameterError
 from startrack._validate import check_finite, check_positive
-from startrack.flags import Flag
 from startrack.centroid._batch import EstimatorBase, gauss_profiles, prepare, run_chunked
 from startrack.centroid.cog import _weighted_cog
+from startrack.errors import ParameterError
+from startrack.flags import Flag
 
 
 def _check_iter(name, value):

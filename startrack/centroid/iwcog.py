@@ -6,11 +6,11 @@ __all__ = ["IWCog"]
 
 import numpy as np
 
-from startrack.errors import ParameterError
 from startrack._validate import check_choice, check_positive
-from startrack.flags import Flag
 from startrack.centroid._batch import EstimatorBase, gauss_profiles, pixel_coords, prepare, run_chunked
 from startrack.centroid.cog import _weighted_cog
+from startrack.errors import ParameterError
+from startrack.flags import Flag
 
 
 class IWCog(EstimatorBase):

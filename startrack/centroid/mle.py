@@ -46,7 +46,15 @@ import numpy as np
 
 from startrack._validate import check_nonnegative, check_positive
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
-from startrack.centroid.fit import _background_setting, _check_iter, _finish_fit, _sigma_setting, _start, fisher_matrix, separable_fit
+from startrack.centroid.fit import (
+    _background_setting,
+    _check_iter,
+    _finish_fit,
+    _sigma_setting,
+    _start,
+    fisher_matrix,
+    separable_fit,
+)
 
 
 class Mle(EstimatorBase):

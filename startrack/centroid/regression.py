@@ -7,8 +7,8 @@ __all__ = ["GaussRegression"]
 import numpy as np
 
 from startrack._validate import check_choice, check_nonnegative
-from startrack.flags import Flag
 from startrack.centroid._batch import EstimatorBase, prepare
+from startrack.flags import Flag
 
 # Least-squares fit of ln I = a0 + a1 u + a2 v + a3 u^2 + a4 u v + a5 v^2 on the 3x3
 # neighbourhood u, v in {-1, 0, 1} (u along x): a constant (6, 9) pseudo-inverse.

@@ -176,8 +176,8 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_measured(args) -> int:
-    from startrack.pipeline.luts import measured_lut_from_frames
     from startrack.errors import ParameterError
+    from startrack.pipeline.luts import measured_lut_from_frames
 
     if len(args.truth) != len(args.frames):
         raise ParameterError(f"`--truth` needs one CSV per frame: {len(args.frames)} frames, {len(args.truth)} CSVs")
@@ -241,8 +241,8 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_list(args) -> int:
-    from startrack.lut.core import load_lut_family, shipped_luts
     from startrack.errors import CalibrationError
+    from startrack.lut.core import load_lut_family, shipped_luts
 
     rows = []
     for name in shipped_luts():

@@ -44,9 +44,9 @@ def register(subparsers) -> None:
 
 
 def _cmd_demo(args) -> int:
+    from startrack.demo import run_demo
     from startrack.errors import ParameterError
     from startrack.table import to_jsonable
-    from startrack.demo import run_demo
 
     if len(args.size) == 1:
         shape = (args.size[0], args.size[0])

@@ -91,11 +91,10 @@ def _sigma(value):
 
 def _cmd_process(args) -> int:
     from startrack.centroid import CENTROIDERS
-    from startrack.io.frames import read_frame
     from startrack.io.files import read_truth
-    from startrack.table import to_jsonable
+    from startrack.io.frames import read_frame
     from startrack.pipeline.core import accuracy, process_frame, table_records
-    from startrack.table import Table, atomic_write_text
+    from startrack.table import Table, atomic_write_text, to_jsonable
 
     if args.list_estimators:
         print("\n".join(sorted(CENTROIDERS)))

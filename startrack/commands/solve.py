@@ -94,8 +94,8 @@ def _sigma(value):
 
 
 def _solve_one(path, args):
-    from startrack.pipeline.solve import solve_frame
     from startrack.io.real import read_real_frame
+    from startrack.pipeline.solve import solve_frame
 
     rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch

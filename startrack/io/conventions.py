@@ -5,6 +5,7 @@ from __future__ import annotations
 __all__ = ['to_tetra3_centroids', 'from_tetra3_centroids', 'to_fits_pixels', 'from_fits_pixels']
 
 import numpy as np
+
 from startrack._validate import check_points
 
 

@@ -6,6 +6,7 @@ __all__ = ['sidecar_paths', 'write_sidecar', 'read_sidecar', 'write_truth', 'rea
 
 import json
 from pathlib import Path
+
 from startrack.errors import FrameError, ParameterError
 from startrack.table import Table, atomic_write_text, to_jsonable
 

@@ -6,11 +6,12 @@ __all__ = ['read_frame', 'write_frame', 'to_grey', 'FRAME_SUFFIXES']
 
 import io as _io
 from pathlib import Path
-import numpy as np
-from startrack.errors import FrameError, ShapeError
-from startrack._validate import check_choice
-from startrack.table import atomic_write_bytes
 
+import numpy as np
+
+from startrack._validate import check_choice
+from startrack.errors import FrameError, ShapeError
+from startrack.table import atomic_write_bytes
 
 #: file suffixes :func:`read_frame` and :func:`write_frame` know
 FRAME_SUFFIXES = (".png", ".tif", ".tiff", ".fits", ".fit", ".fts")

@@ -39,14 +39,12 @@ import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+
 import numpy as np
-from startrack.errors import CalibrationError, ParameterError
+
 from startrack._validate import check_odd_roi, check_positive
+from startrack.errors import CalibrationError, ParameterError
 from startrack.table import to_jsonable
-
-
-
-
 
 log = logging.getLogger(__name__)
 
@@ -276,7 +274,7 @@ class Lut:
         """
         return _interp_extrapolate(true, self.true, self.measured)
 
-    def error_against(self, reference: "Lut", x_range=(-0.5, 0.5), n: int = 1001) -> np.ndarray:
+    def error_against(self, reference: Lut, x_range=(-0.5, 0.5), n: int = 1001) -> np.ndarray:
         """Position error of this LUT where `reference` is right, on a grid of true offsets.
 
         For true offsets x0 on `n` points of `x_range`, the estimator measures

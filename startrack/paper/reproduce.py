@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from startrack.paper import figures as P
 from startrack.errors import StudyError
+from startrack.paper import figures as P
 from startrack.study.core import StudyConfig, find_minima, grid, run_study, simulate_errors
 from startrack.table import Table, atomic_write_text
 
@@ -161,7 +161,7 @@ def _table2(ctx):
     lines = ["## Table 2: minimum normalised error sigma_n,x (at sigma_psf), acquisition scenario", "",
              "Paper value | ours (raw grid minimum +- Monte Carlo SE, at sigma_psf; refined parabolic vertex in "
              "brackets). mle and lsq: 2e4 trials per cell (a separate study).", ""]
-    worst = {k: 0.0 for k in TABLE2_TOL}
+    worst = dict.fromkeys(TABLE2_TOL, 0.0)
     for nph in (1000, 10000):
         cr = get("CRLB", float(nph), 0)
         pc = PAPER_CRLB[nph]

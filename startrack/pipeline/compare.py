@@ -5,9 +5,11 @@ from __future__ import annotations
 __all__ = ['compare_estimators', 'DEMO_ESTIMATORS']
 
 import logging
-from startrack.pipeline.core import accuracy, process_frame
+
 import numpy as np
+
 from startrack.flags import BAD, Flag
+from startrack.pipeline.core import accuracy, process_frame
 
 log = logging.getLogger(__name__)
 

@@ -24,14 +24,14 @@ __all__ = ['process_frame', 'process_frames', 'match_to_truth', 'accuracy', 'tab
 import inspect
 import logging
 import time
+
 import numpy as np
+
+from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
 from startrack.acquire import core as detect
 from startrack.errors import FrameError, ParameterError, ShapeError
-from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
 from startrack.flags import BAD, Flag
 from startrack.table import Table, to_jsonable
-
-
 
 log = logging.getLogger(__name__)
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 __all__ = ['frame_offsets', 'frames_offsets', 'measured_lut_from_frames', 'blind_lut_from_frames']
 
-from startrack.lut.core import Lut, blind_lut, measured_lut, uniformity_chi2
 from pathlib import Path
+
 import numpy as np
+
 from startrack.errors import CalibrationError, ParameterError
+from startrack.lut.core import Lut, blind_lut, measured_lut, uniformity_chi2
 
 
 def frame_offsets(frame, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, truth=None, **process_kwargs) -> dict:

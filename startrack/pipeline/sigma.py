@@ -5,10 +5,12 @@ from __future__ import annotations
 __all__ = ['estimate_sigma']
 
 import logging
-from startrack.psf.width import fit_star
+
 import numpy as np
-from startrack.errors import FrameError, ParameterError, ShapeError
+
 from startrack._validate import check_odd_roi, check_positive
+from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack.psf.width import fit_star
 
 log = logging.getLogger(__name__)
 

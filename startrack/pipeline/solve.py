@@ -4,8 +4,9 @@ from __future__ import annotations
 
 __all__ = ['solve_stars', 'solve_frame']
 
-from startrack.attitude.core import SolveResult, identify
 import numpy as np
+
+from startrack.attitude.core import SolveResult, identify
 from startrack.errors import ParameterError, ShapeError
 from startrack.table import Table
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .models import PSF, PixelGaussian, Airy, ImagePSF, pixel_integrated_gaussian, pixel_integrated_gaussian_deriv  # noqa: F401
-from .width import fit_star  # noqa: F401
+from .models import PSF, Airy, ImagePSF, PixelGaussian, pixel_integrated_gaussian, pixel_integrated_gaussian_deriv
+from .width import fit_star
 
 __all__ = ['PSF', 'PixelGaussian', 'Airy', 'ImagePSF', 'pixel_integrated_gaussian', 'pixel_integrated_gaussian_deriv', 'fit_star']

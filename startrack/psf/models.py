@@ -352,7 +352,7 @@ class Airy(PSF):
             out[sl] = np.einsum("mjiqp,q,p->mji", val, wt, wt)
         return out
 
-    def as_image_psf(self, oversampling: int | None = None, size: int | None = None) -> "ImagePSF":
+    def as_image_psf(self, oversampling: int | None = None, size: int | None = None) -> ImagePSF:
         """A fast tabulated version: an :class:`ImagePSF` of this Airy pattern.
 
         The intensity is band-limited (optical cutoff 1 / w cycles per pixel),

@@ -5,6 +5,7 @@ from __future__ import annotations
 __all__ = ['fit_star']
 
 import numpy as np
+
 from startrack.errors import ShapeError
 from startrack.psf.models import pixel_integrated_gaussian
 

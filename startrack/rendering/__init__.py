@@ -2,6 +2,16 @@
 
 from __future__ import annotations
 
-from .core import random_stars, render, render_sky, render_field, render_sky_field, rerender, save_render, psf_from_dict, stars_from_catalog  # noqa: F401
+from .core import (
+    psf_from_dict,
+    random_stars,
+    render,
+    render_field,
+    render_sky,
+    render_sky_field,
+    rerender,
+    save_render,
+    stars_from_catalog,
+)
 
 __all__ = ['random_stars', 'render', 'render_sky', 'render_field', 'render_sky_field', 'rerender', 'save_render', 'psf_from_dict', 'stars_from_catalog']

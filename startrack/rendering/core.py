@@ -41,9 +41,9 @@ import logging
 
 import numpy as np
 
+from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_positive
 from startrack.detector import Detector
 from startrack.errors import ParameterError, ShapeError
-from startrack._validate import check_finite, check_nonnegative, check_positive, check_frame_shape
 from startrack.flags import Flag
 from startrack.psf.models import PSF, Airy, ImagePSF, PixelGaussian
 from startrack.table import Table
@@ -521,8 +521,8 @@ def render_sky_field(
     `catalog` is ``"bsc5"`` (the packaged copy) or a path to a BSC5-format
     file; `attitude` is (ra_deg, dec_deg, roll_deg) or a dict/matrix/quaternion.
     """
-    from startrack.sky.rotations import as_attitude_matrix, matrix_to_quaternion, radecroll_from_matrix
     from startrack.sky.catalog import read_bsc5
+    from startrack.sky.rotations import as_attitude_matrix, matrix_to_quaternion, radecroll_from_matrix
 
     cat = read_bsc5(None if catalog == "bsc5" else catalog)
     R = as_attitude_matrix(attitude)
@@ -593,7 +593,8 @@ def save_render(path, frame, truth: Table, settings: dict):
     """
     from pathlib import Path
 
-    from startrack.io import files as io_files, frames as io_frames
+    from startrack.io import files as io_files
+    from startrack.io import frames as io_frames
 
     path = Path(path)
     truth_path, side_path = io_files.sidecar_paths(path)

@@ -2,7 +2,22 @@
 
 from __future__ import annotations
 
-from .catalog import read_bsc5, default_bsc5_path, apply_proper_motion, radec_to_vectors, vectors_to_radec, stars_in_cone, mag_to_electrons, V_ZERO_POINT_PHOTONS  # noqa: F401
-from .rotations import attitude_matrix, radecroll_from_matrix, quaternion_to_matrix, matrix_to_quaternion, as_attitude_matrix  # noqa: F401
+from .catalog import (
+    V_ZERO_POINT_PHOTONS,
+    apply_proper_motion,
+    default_bsc5_path,
+    mag_to_electrons,
+    radec_to_vectors,
+    read_bsc5,
+    stars_in_cone,
+    vectors_to_radec,
+)
+from .rotations import (
+    as_attitude_matrix,
+    attitude_matrix,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    radecroll_from_matrix,
+)
 
 __all__ = ['read_bsc5', 'default_bsc5_path', 'apply_proper_motion', 'radec_to_vectors', 'vectors_to_radec', 'stars_in_cone', 'mag_to_electrons', 'V_ZERO_POINT_PHOTONS', 'attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']

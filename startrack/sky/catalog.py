@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from startrack.errors import CatalogError, ParameterError
 from startrack._validate import check_finite, check_nonnegative, check_positive
+from startrack.errors import CatalogError, ParameterError
 from startrack.table import Table
 
 #: Photon flux of a V = 0 star above the atmosphere over the Johnson-Cousins V

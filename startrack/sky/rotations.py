@@ -5,9 +5,10 @@ from __future__ import annotations
 __all__ = ['attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']
 
 import numpy as np
-from startrack.sky.catalog import radec_to_vectors, vectors_to_radec
-from startrack.errors import ParameterError, ShapeError
+
 from startrack._validate import check_finite
+from startrack.errors import ParameterError, ShapeError
+from startrack.sky.catalog import radec_to_vectors, vectors_to_radec
 
 
 def _east_north(ra, dec):

@@ -76,8 +76,8 @@ from pathlib import Path
 
 import numpy as np
 
-from startrack.study import engine as _eng
 from startrack.errors import StudyError
+from startrack.study import engine as _eng
 from startrack.table import Table, atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -142,7 +142,7 @@ class EstimatorSpec:
             object.__setattr__(self, "label", lab)
 
     @classmethod
-    def coerce(cls, obj) -> "EstimatorSpec":
+    def coerce(cls, obj) -> EstimatorSpec:
         if isinstance(obj, EstimatorSpec):
             return obj
         if isinstance(obj, str):
@@ -290,7 +290,7 @@ class StudyConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StudyConfig":
+    def from_dict(cls, d: dict) -> StudyConfig:
         d = dict(d)
         d.pop("engine", None)
         allowed = {f for f in cls.__dataclass_fields__}
@@ -363,7 +363,7 @@ def _check_estimators(cfg: StudyConfig) -> dict:
         if spec.name not in CENTROIDERS:
             try:
                 get_centroider(spec.name)  # loads entry points; raises with the list of known names
-            except Exception as exc:  # noqa: BLE001 - re-raised as a study error
+            except Exception as exc:
                 raise StudyError(f"estimator {spec.label!r}: {exc}") from None
         reasons = []
         n_cells = 0

@@ -73,8 +73,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import erf
 
-from startrack.errors import ParameterError
 from startrack._validate import check_choice, check_finite, check_nonnegative, check_odd_roi, check_positive
+from startrack.errors import ParameterError
 from startrack.psf.models import pixel_integrated_gaussian, pixel_integrated_gaussian_deriv
 
 _SQRT2 = np.sqrt(2.0)

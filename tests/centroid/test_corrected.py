@@ -7,10 +7,10 @@ import pytest
 from centroid_util import clean_grid, tracking_rois
 
 from startrack import theory
-from startrack.lut.core import Lut, model_lut
 from startrack.centroid import estimate_with_flags, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
+from startrack.lut.core import Lut, model_lut
 from startrack.psf.models import PixelGaussian
 
 
