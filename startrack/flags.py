@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["Flag", "describe"]
+__all__ = ["Flag", "BAD", "EXCLUDE_SCORING", "EXCLUDE_ATTITUDE", "EXCLUDE_CALIBRATION", "describe"]
 
 
 class Flag(enum.IntFlag):
@@ -42,14 +42,21 @@ class Flag(enum.IntFlag):
     LUT_EXTRAPOLATED = 1 << 11
     #: the star has no counterpart (truth or catalogue matching)
     UNMATCHED = 1 << 12
-    #: rejected as an outlier by a fit (attitude)
-    OUTLIER = 1 << 13
-    #: the star is partly outside the frame (truth tables)
+    #: the star is partly outside the frame (truth tables); bit 13 is free
     PARTLY_OUTSIDE = 1 << 14
 
 
 #: bits that make a centroid unusable (its x, y are NaN)
 BAD = Flag.ALL_MASKED | Flag.NONPOSITIVE_SUM | Flag.FIT_FAILED
+
+#: stars left out of accuracy statistics against truth: unusable, saturated or cut by the edge
+EXCLUDE_SCORING = BAD | Flag.SATURATED | Flag.EDGE
+
+#: stars left out of the attitude fit (they may still be matched): also blended or on a hot pixel
+EXCLUDE_ATTITUDE = EXCLUDE_SCORING | Flag.BLENDED | Flag.HOT_PIXEL
+
+#: stars left out of LUT calibration and PSF-width fits, which need clean spots: also partly masked
+EXCLUDE_CALIBRATION = EXCLUDE_ATTITUDE | Flag.MASKED
 
 
 def describe(value: int) -> str:

@@ -199,10 +199,10 @@ def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title
     matplotlib.figure.Figure
         Points: |err_x| per star; lines: RMS of err_x per flux bin.
     """
-    from startrack.flags import BAD
+    from startrack.flags import EXCLUDE_SCORING
 
     if exclude_flags is None:
-        exclude_flags = int(BAD | Flag.SATURATED | Flag.EDGE)
+        exclude_flags = int(EXCLUDE_SCORING)
     fig = _figure(figsize)
     ax = fig.add_subplot()
     all_f = np.concatenate([np.asarray(t["truth_flux_e"], float) for t in results.values()] or [np.zeros(0)])

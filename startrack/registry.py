@@ -7,7 +7,7 @@ imported (which ``import startrack`` does); third parties add theirs with
 
 from __future__ import annotations
 
-__all__ = ["CENTROIDERS", "register_centroider", "get_centroider"]
+__all__ = ["CENTROIDERS", "register_centroider", "get_centroider", "accepted_settings", "offer_settings"]
 
 import inspect
 from importlib import metadata
@@ -132,3 +132,48 @@ def get_centroider(name_or_callable, **settings):
         return factory(**settings)
     except TypeError as exc:
         raise ParameterError(f"bad settings for estimator {name!r}: {exc}") from None
+
+
+def accepted_settings(name_or_factory):
+    """The keyword settings an estimator accepts: ``(names, any_keyword)``.
+
+    Parameters
+    ----------
+    name_or_factory : str or callable
+        A registered name or a factory. A plain estimator function (first
+        parameter ``rois``) takes no settings.
+
+    Returns
+    -------
+    names : frozenset of str
+        The keyword parameters of the factory (empty for a plain function or
+        a factory whose signature cannot be read).
+    any_keyword : bool
+        True when the factory also takes ``**settings``.
+    """
+    _load_entry_points()
+    factory = name_or_factory
+    if isinstance(name_or_factory, str):
+        if name_or_factory not in CENTROIDERS:
+            get_centroider(name_or_factory)  # raises, listing the known names
+        factory = CENTROIDERS[name_or_factory]
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return frozenset(), False
+    names = list(params)
+    if names and names[0] == "rois":
+        return frozenset(), False
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    keywords = [n for n, p in params.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return frozenset(keywords), var_kw
+
+
+def offer_settings(name_or_factory, offered: dict) -> dict:
+    """The subset of `offered` (setting -> value) that the estimator's factory accepts; None values are left out.
+
+    This is how the pipeline and the studies tell an estimator the PSF width,
+    ROI size and read noise they know, without passing settings it would refuse.
+    """
+    names, _ = accepted_settings(name_or_factory)
+    return {k: v for k, v in offered.items() if k in names and v is not None}

@@ -63,55 +63,6 @@ def pixel_coords(k: int, dtype=np.float64):
     return (np.arange(k) - k // 2).astype(dtype)
 
 
-def empty_result(dtype=np.float64):
-    return np.zeros((0, 2), dtype=dtype)
-
-
-# -- shared by the estimators with settings ---------------------------------------------------
-
-_INV_SQRT_2PI = 0.3989422804014327
-
-
-def gauss_profiles(x0, k: int, sigma, *, deriv: bool = True):
-    """Pixel-integrated Gaussian profiles along one axis for many centres (paper Eq. 4).
-
-    Parameters
-    ----------
-    x0 : ndarray of shape (n,)
-        Centres as offsets from the ROI centre pixel, in pixels.
-    k : int
-        ROI size (pixels along the axis).
-    sigma : float
-        Gaussian standard deviation, in pixels.
-    deriv : bool
-        Also return the derivative with respect to x0.
-
-    Returns
-    -------
-    f : ndarray of shape (n, k)
-        Fraction of a unit 1-D Gaussian in each pixel, computed from the
-        k + 1 pixel edges (one ``ndtr`` per edge, not two per pixel).
-    df : ndarray of shape (n, k), only if `deriv`
-        d f / d x0 = -[phi(e_hi) - phi(e_lo)] / sigma, in 1/px.
-    """
-    from scipy.special import ndtr
-
-    x0 = np.asarray(x0, dtype=np.float64)
-    edges = np.arange(k + 1, dtype=np.float64) - (k // 2 + 0.5)
-    # computed edge-major, (k + 1, n), so that every elementwise pass runs over long rows
-    e = (edges[:, None] - x0[None, :]) * (1.0 / sigma)
-    cdf = ndtr(e)
-    f = (cdf[1:] - cdf[:-1]).T.copy()
-    if not deriv:
-        return f
-    np.multiply(e, e, out=e)
-    e *= -0.5
-    np.exp(e, out=e)
-    df = e[:-1] - e[1:]
-    df *= _INV_SQRT_2PI / sigma
-    return f, df.T.copy()
-
-
 class EstimatorBase:
     """Base of the estimators with settings: a readable repr and the call contract.
 
@@ -131,14 +82,6 @@ class EstimatorBase:
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self._settings.items())
         return f"{type(self).__name__}({args})"
-
-
-def finish(xy, flags, bad, dtype):
-    """Set rows where `bad` (bool (n,)) to NaN and cast to the batch dtype."""
-    if bad is not None and bad.any():
-        xy = np.array(xy, dtype=np.float64, copy=True)
-        xy[bad] = np.nan
-    return np.asarray(xy, dtype=dtype), flags
 
 
 #: rows per chunk for the iterative estimators: keeps their (chunk, k, k) work arrays in

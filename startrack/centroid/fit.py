@@ -16,10 +16,11 @@ __all__ = ["ILSQF", "Lsq", "separable_fit"]
 import numpy as np
 
 from startrack._validate import check_finite, check_positive
-from startrack.centroid._batch import EstimatorBase, gauss_profiles, prepare, run_chunked
+from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
 from startrack.centroid.cog import _weighted_cog
 from startrack.errors import ParameterError
 from startrack.flags import Flag
+from startrack.psf.models import gaussian_profiles
 
 
 def _check_iter(name, value):
@@ -236,10 +237,10 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
             break
         V, R = Vbuf[:na], Rbuf[:na]
         if isinstance(sigma, tuple):  # elliptical: x profiles with sigma_x, y profiles with sigma_y
-            fx, dfx = gauss_profiles(ax, k, sigma[0])
-            fy, dfy = gauss_profiles(ay, k, sigma[1])
+            fx, dfx = gaussian_profiles(ax, k, sigma[0])
+            fy, dfy = gaussian_profiles(ay, k, sigma[1])
         else:
-            f, df = gauss_profiles(np.concatenate([ax, ay]), k, sigma)  # x and y profiles in one call
+            f, df = gaussian_profiles(np.concatenate([ax, ay]), k, sigma)  # x and y profiles in one call
             fx, fy, dfx, dfy = f[:na], f[na:], df[:na], df[na:]
         M, Xt = _design(fx, dfx, fy, dfy, ct)
         Fy = (aF[:, None] * fy).astype(ct)
@@ -316,8 +317,8 @@ def fisher_matrix(x, y, F, b, k, *, sigma, read_noise_e, free_b=True, good=None)
     b = np.broadcast_to(np.asarray(b, dtype=np.float64), x.shape)
     n = x.size
     sx, sy = _sigma_xy(_sigma_setting(sigma, "sigma"))
-    fx, dfx = gauss_profiles(x, k, sx)
-    fy, dfy = gauss_profiles(y, k, sy)
+    fx, dfx = gaussian_profiles(x, k, sx)
+    fy, dfy = gaussian_profiles(y, k, sy)
     mu = F[:, None, None] * fy[:, :, None] * fx[:, None, :] + b[:, None, None]
     w = 1.0 / np.maximum(np.maximum(mu, 0.0) + float(read_noise_e) ** 2, 1e-3)
     if good is not None:

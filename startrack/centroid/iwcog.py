@@ -7,10 +7,11 @@ __all__ = ["IWCog"]
 import numpy as np
 
 from startrack._validate import check_choice, check_positive
-from startrack.centroid._batch import EstimatorBase, gauss_profiles, pixel_coords, prepare, run_chunked
+from startrack.centroid._batch import EstimatorBase, pixel_coords, prepare, run_chunked
 from startrack.centroid.cog import _weighted_cog
 from startrack.errors import ParameterError
 from startrack.flags import Flag
+from startrack.psf.models import gaussian_profiles
 
 
 class IWCog(EstimatorBase):
@@ -96,7 +97,7 @@ class IWCog(EstimatorBase):
 
     def _weights(self, xc, k):
         if self.weight == "pixel":
-            return gauss_profiles(xc, k, self.sigma_w, deriv=False)
+            return gaussian_profiles(xc, k, self.sigma_w, deriv=False)
         d = pixel_coords(k)[None, :] - xc[:, None]
         return np.exp(d * d * (-0.5 / self.sigma_w**2))
 

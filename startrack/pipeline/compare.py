@@ -8,7 +8,7 @@ import logging
 
 import numpy as np
 
-from startrack.flags import BAD, Flag
+from startrack.flags import EXCLUDE_SCORING
 from startrack.pipeline.core import accuracy, process_frame
 
 log = logging.getLogger(__name__)
@@ -85,7 +85,7 @@ def _crlb_summary(stars, sigma_psf, read_noise_e, camera):
         return {"crlb_x": float("nan")}
     f = np.asarray(stars["truth_flux_e"], float)
     m = (np.asarray(stars["truth_id"]) >= 0) & np.isfinite(f) & (f > 0)
-    m &= (np.asarray(stars["flags"]).astype(np.int64) & int(BAD | Flag.SATURATED | Flag.EDGE)) == 0
+    m &= (np.asarray(stars["flags"]).astype(np.int64) & int(EXCLUDE_SCORING)) == 0
     if not m.any():
         return {"crlb_x": float("nan")}
     c = np.asarray(crlb(f[m], sigma_psf, read_noise_e), float)

@@ -30,7 +30,7 @@ import numpy as np
 from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
 from startrack.acquire import core as detect
 from startrack.errors import FrameError, ParameterError, ShapeError
-from startrack.flags import BAD, Flag
+from startrack.flags import EXCLUDE_SCORING, Flag
 from startrack.table import Table, to_jsonable
 
 log = logging.getLogger(__name__)
@@ -331,7 +331,7 @@ def _add_truth(stars, truth, camera, radius, shape):
     return stars
 
 
-def accuracy(stars, *, flux_range=None, exclude_flags=int(BAD | Flag.SATURATED | Flag.EDGE)):
+def accuracy(stars, *, flux_range=None, exclude_flags=int(EXCLUDE_SCORING)):
     """Summary of a star table made with truth: RMS errors, completeness, ROI offsets.
 
     Parameters

@@ -97,10 +97,10 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
     dict
         ``measured`` (n, 2), ``true`` (n, 2) or None, ``n_frames``, ``n_excluded``.
     """
-    from startrack.flags import BAD, Flag
+    from startrack.flags import EXCLUDE_CALIBRATION
 
     if exclude_flags is None:
-        exclude_flags = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED | Flag.HOT_PIXEL)
+        exclude_flags = int(EXCLUDE_CALIBRATION)
     frames = list(frames)
     truths = [None] * len(frames) if truths is None else list(truths)
     if len(truths) != len(frames):
@@ -203,9 +203,9 @@ def blind_lut_from_frames(
     """
     frames = _read_frames(frames)
     per_frame = []
-    from startrack.flags import BAD, Flag
+    from startrack.flags import EXCLUDE_CALIBRATION
 
-    exclude = int(BAD | Flag.EDGE | Flag.SATURATED | Flag.MASKED | Flag.BLENDED | Flag.HOT_PIXEL)
+    exclude = int(EXCLUDE_CALIBRATION)
     for fr in frames:  # per frame
         r = frame_offsets(fr, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
         ok = (np.asarray(r["flags"], dtype=np.int64) & exclude) == 0

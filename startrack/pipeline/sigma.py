@@ -69,7 +69,7 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     per star: an inherently per-item loop over at most `n_stars` stars.
     """
     from startrack.acquire.core import default_saturation
-    from startrack.flags import BAD, Flag
+    from startrack.flags import EXCLUDE_CALIBRATION
     from startrack.pipeline.core import process_frame
 
     k = check_odd_roi("stamp", stamp, minimum=5)
@@ -93,7 +93,7 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     cx, cy = np.asarray(stars["roi_x"], np.int64), np.asarray(stars["roi_y"], np.int64)
     flags = np.asarray(stars["flags"], np.int64)
     snr = np.asarray(stars["snr"], float)
-    bad = int(BAD | Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL | Flag.MASKED)
+    bad = int(EXCLUDE_CALIBRATION)
     ok = ((flags & bad) == 0) & np.isfinite(x) & np.isfinite(y) & (snr >= min_snr)
     r = k // 2
     ok &= (cx >= r) & (cx < w - r) & (cy >= r) & (cy < h - r)

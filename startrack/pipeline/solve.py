@@ -13,9 +13,9 @@ from startrack.table import Table
 
 #: star flags that keep a detection out of the attitude fit (it may still be matched)
 def _default_fit_exclude():
-    from startrack.flags import BAD, Flag
+    from startrack.flags import EXCLUDE_ATTITUDE
 
-    return int(Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL | BAD)
+    return int(EXCLUDE_ATTITUDE)
 
 
 def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_exclude=None,

@@ -13,7 +13,10 @@ PSF shared by the renderer, the estimators and the theory.
 
 from __future__ import annotations
 
-__all__ = ["PSF", "PixelGaussian", "Airy", "ImagePSF", "pixel_integrated_gaussian", "pixel_integrated_gaussian_deriv"]
+__all__ = [
+    "PSF", "PixelGaussian", "Airy", "ImagePSF",
+    "pixel_integrated_gaussian", "pixel_integrated_gaussian_deriv", "gaussian_profiles",
+]
 
 from dataclasses import dataclass
 
@@ -23,6 +26,23 @@ from scipy.special import ndtr
 from startrack._validate import check_finite, check_odd_roi, check_positive
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
+
+
+def _signed_tail(e):
+    """(T, upper) with T = Phi(-|e|), the normal tail beyond |e|, and upper = e > 0.
+
+    Phi(e) = T where e <= 0 and 1 - T where e > 0; differences of Phi are then
+    formed from tails so that small pixel fractions keep full relative precision.
+    """
+    return ndtr(-np.abs(e)), e > 0
+
+
+def _cdf_difference(lo, hi):
+    """Phi(hi) - Phi(lo) for lo <= hi, from the tails (exact to rounding in both far tails)."""
+    t_lo, up_lo = _signed_tail(lo)
+    t_hi, up_hi = _signed_tail(hi)
+    # both right of 0: T(lo) - T(hi); both left: T(hi) - T(lo); straddling: 1 - T(hi) - T(lo)
+    return np.where(up_lo, t_lo - t_hi, np.where(up_hi, 1.0 - t_hi - t_lo, t_hi - t_lo))
 
 
 def pixel_integrated_gaussian(x, x0, sigma):
@@ -42,16 +62,14 @@ def pixel_integrated_gaussian(x, x0, sigma):
     ndarray
         f(x, x0) = 1/2 [erf((x - x0 + 1/2)/(sqrt(2) sigma)) -
         erf((x - x0 - 1/2)/(sqrt(2) sigma))], paper Eq. 4 with pixel length 1
-        and the corrected denominator. Computed from the tail on the far side
-        so that small values keep full relative precision.
+        and the corrected denominator (erratum 2 in ``docs/paper_notes.md``).
+        Computed from the tail on the far side so that small values keep full
+        relative precision.
     """
     x = np.asarray(x, dtype=float)
     x0 = np.asarray(x0, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
-    lo = (x - x0 - 0.5) / sigma
-    hi = (x - x0 + 0.5) / sigma
-    right = lo > 0  # both edges right of the centre: use the upper tail
-    return np.where(right, ndtr(-lo) - ndtr(-hi), ndtr(hi) - ndtr(lo))
+    return _cdf_difference((x - x0 - 0.5) / sigma, (x - x0 + 0.5) / sigma)
 
 
 def pixel_integrated_gaussian_deriv(x, x0, sigma):
@@ -66,6 +84,48 @@ def pixel_integrated_gaussian_deriv(x, x0, sigma):
     lo = (x - x0 - 0.5) / sigma
     hi = (x - x0 + 0.5) / sigma
     return -(np.exp(-0.5 * hi * hi) - np.exp(-0.5 * lo * lo)) * _INV_SQRT_2PI / sigma
+
+
+def gaussian_profiles(x0, k: int, sigma, *, deriv: bool = True):
+    """Pixel-integrated Gaussian profiles along one axis of a k-pixel ROI, for many centres (paper Eq. 4).
+
+    The batched form of :func:`pixel_integrated_gaussian` used by the model
+    fits: the k + 1 pixel edges are evaluated once each (one ``ndtr`` per
+    edge, not two per pixel), with the same tail precision.
+
+    Parameters
+    ----------
+    x0 : ndarray of shape (n,)
+        Centres as offsets from the ROI centre pixel, in pixels.
+    k : int
+        ROI size (pixels along the axis).
+    sigma : float
+        Gaussian standard deviation, in pixels.
+    deriv : bool
+        Also return the derivative with respect to x0.
+
+    Returns
+    -------
+    f : ndarray of shape (n, k)
+        Fraction of a unit 1-D Gaussian in each pixel.
+    df : ndarray of shape (n, k), only if `deriv`
+        d f / d x0 = -[phi(e_hi) - phi(e_lo)] / sigma, in 1/px.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    edges = np.arange(k + 1, dtype=np.float64) - (k // 2 + 0.5)
+    # edge-major, (k + 1, n), so that every elementwise pass runs over long rows
+    e = (edges[:, None] - x0[None, :]) * (1.0 / sigma)
+    t, up = _signed_tail(e)
+    t_lo, t_hi, up_lo, up_hi = t[:-1], t[1:], up[:-1], up[1:]
+    f = np.where(up_lo, t_lo - t_hi, np.where(up_hi, 1.0 - t_hi - t_lo, t_hi - t_lo)).T.copy()
+    if not deriv:
+        return f
+    np.multiply(e, e, out=e)
+    e *= -0.5
+    np.exp(e, out=e)
+    df = e[:-1] - e[1:]
+    df *= _INV_SQRT_2PI / sigma
+    return f, df.T.copy()
 
 
 def _centres(x0, y0):
