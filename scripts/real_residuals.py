@@ -122,13 +122,14 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     import cv2
 
     from startrack.attitude import core as A
-    from startrack.attitude import starid
     from startrack.flags import BAD, Flag
     from startrack.io.real import read_real_frame
     from startrack.lut.core import blind_lut
     from startrack.pipeline import solve_frame
     from startrack.pipeline.core import process_frame
     from startrack.pipeline.sigma import estimate_sigma
+    from startrack.sky.catalog import angular_separation
+    from startrack.units import RAD_PER_ARCSEC
 
     cv2.setNumThreads(1)
     exclude = int(BAD | Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL)
@@ -207,7 +208,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             res_all.append(res)
             fits[label].append({"xy": xy, "vec": vec, "R": R, "lens": lens, "res": res})
             v_det = lens.unproject(xy)
-            ang_all.append(starid.separation(v_det, vec @ R.T) / A.ARCSEC)
+            ang_all.append(angular_separation(v_det, vec @ R.T) / RAD_PER_ARCSEC)
             n_par += 5
         res = np.concatenate(res_all)
         ang = np.concatenate(ang_all)

@@ -94,3 +94,35 @@ def check_points(name: str, points, dim: int = 2, *, what: str = "") -> np.ndarr
         cols = f" with {what}" if what else ""
         raise ShapeError(f"`{name}` must have shape (n, {dim}){cols}, got {a.shape}")
     return a
+
+
+def check_sigma_psf(name: str, value):
+    """A PSF radius, px: a float (round PSF) or a pair (sigma_x, sigma_y) (elliptical, axis-aligned).
+
+    A number must be finite and > 0 and is returned as a float; a pair must
+    have length 2 with both finite and > 0 and is returned as a tuple of
+    floats. Anything else raises ParameterError naming `name`.
+    """
+    if np.ndim(value) == 0:
+        check_positive(name, value)
+        return float(value)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr) & (arr > 0)):
+        raise ParameterError(
+            f"`{name}` must be a finite number > 0 or a pair (sigma_x, sigma_y) of finite numbers > 0, got {value!r}"
+        )
+    return (float(arr[0]), float(arr[1]))
+
+
+def check_count(name: str, value, *, minimum: int = 1) -> int:
+    """An integer >= `minimum` (an iteration limit, a number of items); floats equal to an integer are accepted."""
+    try:
+        ok = int(value) == value and value >= minimum
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"`{name}` must be an integer >= {minimum}, got {_fmt(value)}")
+    return int(value)

@@ -7,10 +7,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from startrack.attitude import core as A
-from startrack.attitude import starid
 from startrack.camera import Camera
 from startrack.errors import ParameterError, ShapeError, SolveError
+from startrack.sky.catalog import angular_separation
 from startrack.sky.rotations import attitude_matrix, radecroll_from_matrix
+from startrack.units import RAD_PER_ARCSEC
 
 SHAPE = (768, 1024)
 FOV = 11.425
@@ -167,7 +168,7 @@ def test_identify_random_fields(stars, seed):
     m = res.matches
     assert np.all(m["cat_id"][m["inlier"]] == ids[m["det_index"][m["inlier"]]])
     ra2, dec2, roll2 = radecroll_from_matrix(R)
-    b = starid.separation(res.rotation[2], R[2]) / A.ARCSEC
+    b = angular_separation(res.rotation[2], R[2]) / RAD_PER_ARCSEC
     assert b < 20.0
     assert abs((res.roll_deg - roll2 + 180) % 360 - 180) < 0.05
     assert res.fov_deg == pytest.approx(FOV, rel=1e-3)
@@ -347,7 +348,7 @@ def test_calibrate_camera_from_solve_results_and_reuse_of_the_lens(stars):
         got = cal.lens.focal_length_px if key == "focal_length_px" else getattr(cal.lens, key)
         assert abs(got - true) < 4 * cal.sigma[key], (key, got, true, cal.sigma[key])
     for R, Rt, s in zip(cal.rotations, truths, cal.attitude_sigma_arcsec):
-        err = Rotation.from_matrix(R @ Rt.T).as_rotvec() / A.ARCSEC
+        err = Rotation.from_matrix(R @ Rt.T).as_rotvec() / RAD_PER_ARCSEC
         assert np.all(np.abs(err) < 4 * s + 0.5), (err, s)
     # the calibrated camera, fixed: lost in space and tracking fit the attitude only
     for xy, Rt in zip(fields, truths):
@@ -355,7 +356,7 @@ def test_calibrate_camera_from_solve_results_and_reuse_of_the_lens(stars):
         assert again.solved, again.reason
         assert again.focal_length_px == cal.lens.focal_length_px and again.k1 == cal.lens.k1
         assert again.principal_point == (cal.lens.cx, cal.lens.cy)
-        assert starid.separation(again.rotation[2], Rt[2]) / A.ARCSEC < 4 * 40.0  # pp error of ~1-3 px
+        assert angular_separation(again.rotation[2], Rt[2]) / RAD_PER_ARCSEC < 4 * 40.0  # pp error of ~1-3 px
         tr = A.track(xy, SHAPE, again.rotation, lens=cal.lens, stars=stars)
         assert tr.solved and tr.focal_length_px == cal.lens.focal_length_px
 

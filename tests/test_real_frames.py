@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from startrack.attitude import core as A
-from startrack.attitude import starid
 from startrack.errors import FrameError
 from startrack.io.real import check_real_frame, epoch_from_name, inspect_bits, read_real_frame
 from startrack.pipeline import solve_frame
+from startrack.sky.catalog import angular_separation
 from startrack.sky.rotations import attitude_matrix
+from startrack.units import RAD_PER_ARCSEC
 
 pytestmark = pytest.mark.realdata
 
@@ -67,7 +68,7 @@ def test_published_solutions(solutions):
     for k, (ra, dec, roll, fov) in PUBLISHED.items():
         res, _ = solutions[k]
         assert res.solved, res.reason
-        boresight = starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+        boresight = angular_separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / RAD_PER_ARCSEC
         assert boresight < 20.0, (k, boresight)
         assert abs((res.roll_deg - roll + 180) % 360 - 180) < 0.05
         assert res.fov_deg == pytest.approx(fov, rel=5e-4)
@@ -95,10 +96,10 @@ def test_blind_frames_agree_with_the_nominal_pointings(solutions):
     for a, b in itertools.combinations(altaz, 2):
         (h1, z1), (h2, z2) = np.radians(altaz[a]), np.radians(altaz[b])
         nominal = np.degrees(np.arccos(np.sin(h1) * np.sin(h2) + np.cos(h1) * np.cos(h2) * np.cos(z1 - z2)))
-        sep = np.degrees(starid.separation(solutions[a][0].rotation[2], solutions[b][0].rotation[2]))
+        sep = np.degrees(angular_separation(solutions[a][0].rotation[2], solutions[b][0].rotation[2]))
         assert sep == pytest.approx(nominal, abs=3.0), (a, b)
     # same azimuth, 20 deg apart in altitude: insensitive to the azimuth error of the mount
-    sep = np.degrees(starid.separation(solutions["Alt40_Azi-45"][0].rotation[2],
+    sep = np.degrees(angular_separation(solutions["Alt40_Azi-45"][0].rotation[2],
                                           solutions["Alt60_Azi-45"][0].rotation[2]))
     assert sep == pytest.approx(20.0, abs=0.3)
 
@@ -222,7 +223,7 @@ def test_tracking_from_a_perturbed_published_attitude(frames):
     res = A.track(np.column_stack([stars["x"], stars["y"]]), f.data.shape, R0, fov_deg=11.4, epoch=f.epoch,
                   match_radius_px=5.0)
     assert res.solved, res.reason
-    boresight = starid.separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / A.ARCSEC
+    boresight = angular_separation(attitude_matrix(ra, dec, roll)[2], res.rotation[2]) / RAD_PER_ARCSEC
     assert boresight < 20.0
     assert res.fov_deg == pytest.approx(fov, rel=5e-4)
 
@@ -231,7 +232,7 @@ def test_proper_motion_is_applied(frames):
     # Arcturus-like fast movers aside, BSC stars move up to ~1"/yr: over 19.6 years several arcsec
     s2000 = A.reference_stars()
     s2019 = A.reference_stars(epoch=frames["Alt40_Azi-45"].epoch)
-    moved = starid.separation(s2000.vectors, s2019.vectors) / A.ARCSEC
+    moved = angular_separation(s2000.vectors, s2019.vectors) / RAD_PER_ARCSEC
     i = int(np.flatnonzero(s2000.ids == 5340)[0])  # Arcturus: 2.28"/yr total proper motion
     assert moved[i] == pytest.approx(2.275 * 19.574, rel=0.01)
     assert np.median(moved) > 0.5
@@ -286,7 +287,7 @@ def test_solving_with_the_calibrated_camera(frames, solutions, calibration):
             assert res.rms_px == pytest.approx(tuple(calibration.rms_px[j]), abs=2e-3)
         # the boresight moved with the principal point: about |pp - centre| x plate scale (40.3"/px)
         shift = np.hypot(calibration.lens.cx - 511.5, calibration.lens.cy - 383.5) * 40.3
-        sep = starid.separation(res.rotation[2], solutions[k][0].rotation[2]) / A.ARCSEC
+        sep = angular_separation(res.rotation[2], solutions[k][0].rotation[2]) / RAD_PER_ARCSEC
         assert sep == pytest.approx(shift, rel=0.15)
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from startrack.attitude import starid as _starid
 from startrack.attitude.core import reference_stars
+from startrack.sky.catalog import angular_separation
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def test_separation_small_and_large_angles():
     u = np.array([1.0, 0.0, 0.0])
     for ang in (1e-9, 1e-4, 0.3, 2.0, np.pi - 1e-6):
         v = np.array([np.cos(ang), np.sin(ang), 0.0])
-        assert _starid.separation(u, v) == pytest.approx(ang, rel=1e-9, abs=1e-15)
+        assert angular_separation(u, v) == pytest.approx(ang, rel=1e-9, abs=1e-15)
 
 
 def test_pair_table_matches_brute_force(stars):
@@ -65,7 +66,7 @@ def test_triangle_candidates_contain_the_true_triple(stars):
         if len(idx) < 3:
             continue
         tri = rng.choice(idx, 3, replace=False)
-        seps = [_starid.separation(stars.vectors[a], stars.vectors[b]) for a, b in ((tri[0], tri[1]), (tri[0], tri[2]), (tri[1], tri[2]))]
+        seps = [angular_separation(stars.vectors[a], stars.vectors[b]) for a, b in ((tri[0], tri[1]), (tri[0], tri[2]), (tri[1], tri[2]))]
         if min(seps) < np.radians(0.3):
             continue
         body = stars.vectors[tri] @ R.T

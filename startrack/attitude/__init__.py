@@ -18,6 +18,6 @@ from .core import (
     track,
     wahba,
 )
-from .starid import PairTable, pair_table, separation, triangle_candidates
+from .starid import PairTable, pair_table, triangle_candidates
 
-__all__ = ['PairTable', 'pair_table', 'triangle_candidates', 'separation', 'wahba', 'solve_attitude', 'ReferenceStars', 'reference_stars', 'Lens', 'SolveResult', 'identify', 'track', 'fit_camera', 'calibrate_camera', 'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability']
+__all__ = ['PairTable', 'pair_table', 'triangle_candidates', 'wahba', 'solve_attitude', 'ReferenceStars', 'reference_stars', 'Lens', 'SolveResult', 'identify', 'track', 'fit_camera', 'calibrate_camera', 'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability']

@@ -117,13 +117,14 @@ from startrack._validate import check_finite, check_frame_shape, check_nonnegati
 from startrack.attitude import starid as _starid
 from startrack.camera import Camera
 from startrack.errors import ParameterError, ShapeError, SolveError
-from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
+from startrack.sky.catalog import angular_separation, apply_proper_motion, radec_to_vectors, read_bsc5
 from startrack.sky.rotations import radecroll_from_matrix
 from startrack.table import Table
+from startrack.units import RAD_PER_ARCSEC
 
 log = logging.getLogger(__name__)
 
-ARCSEC = np.pi / (180.0 * 3600.0)
+
 
 #: Median of the norm of a 2-D isotropic Gaussian with unit per-axis sigma (sqrt(2 ln 2)).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
@@ -231,14 +232,14 @@ def solve_attitude(body, ref, weights=None, *, clip: float = 4.0, clip_floor: fl
     inl = np.ones(len(b), dtype=bool)
     R = wahba(b, r, w)
     for _ in range(max_iter):
-        res = _starid.separation(b, r @ R.T)
+        res = angular_separation(b, r @ R.T)
         sig = np.median(res[inl]) / _RAYLEIGH_MEDIAN
         new = res <= max(clip * sig, clip_floor)
         if np.count_nonzero(new & (w > 0)) < 3 or np.array_equal(new, inl):
             break
         inl = new
         R = wahba(b, r, w * inl)
-    res = _starid.separation(b, r @ R.T)
+    res = angular_separation(b, r @ R.T)
     return R, inl, res
 
 
@@ -405,7 +406,7 @@ class Lens:
         h, w = self.shape
         edges = np.array([[-0.5, self.cy], [w - 0.5, self.cy]])
         v = self.unproject(edges)
-        return float(np.degrees(_starid.separation(v[0], v[1])))
+        return float(np.degrees(angular_separation(v[0], v[1])))
 
     def half_diagonal(self) -> float:
         """Largest angle from the boresight to a frame corner, radians."""
@@ -842,7 +843,7 @@ def _result(R, lens, det_xy, det_index, ref_rows, stars, inl, res, radius, n_pre
     """Assemble a SolveResult from a fit."""
     v_det = lens.unproject(det_xy)
     v_pred = stars.vectors[ref_rows] @ R.T
-    ang = _starid.separation(v_det, v_pred) / ARCSEC
+    ang = angular_separation(v_det, v_pred) / RAD_PER_ARCSEC
     pred_xy = det_xy - res
     matches = Table(
         {
@@ -1139,8 +1140,8 @@ def identify(xy, shape, fov_deg=None, *, lens: Lens | None = None, stars: Refere
     cat_v = stars.vectors
     for tri in _triangle_order(nb):
         dv = det_v[list(tri)]
-        sides = np.array([_starid.separation(dv[0], dv[1]), _starid.separation(dv[0], dv[2]),
-                          _starid.separation(dv[1], dv[2])])
+        sides = np.array([angular_separation(dv[0], dv[1]), angular_separation(dv[0], dv[2]),
+                          angular_separation(dv[1], dv[2])])
         if sides.min() * f0 < min_side_px or sides.max() > max_angle:
             continue
         triples, scale, _ = _starid.triangle_candidates(table, dv, abs_tol=abs_tol, scale_tolerance=fov_tolerance,
@@ -1489,11 +1490,11 @@ def calibrate_camera(frames, shape=None, *, lens: Lens | None = None, fov_deg=No
     c2 = np.nan_to_num(lcov[:2, :2])
     sigma = {"focal_length_px": float(sd[0]), "k1": float(sd[1]), "cx": float(sd[2]), "cy": float(sd[3]),
              "fov_deg": float(np.sqrt(max(g @ c2 @ g, 0.0)))}
-    att_sd = np.sqrt(np.diag(cov)[:3 * m]).reshape(m, 3) / ARCSEC
+    att_sd = np.sqrt(np.diag(cov)[:3 * m]).reshape(m, 3) / RAD_PER_ARCSEC
     rms_px, rms_as, angs = [], [], []
     for (xy, ref), R, r_j, k in zip(data, Rs, res, inl):
         rms_px.append(np.sqrt(np.mean(r_j[k] ** 2, axis=0)))
-        ang = _starid.separation(ln.unproject(xy[k]), ref[k] @ R.T) / ARCSEC
+        ang = angular_separation(ln.unproject(xy[k]), ref[k] @ R.T) / RAD_PER_ARCSEC
         angs.append(ang)
         rms_as.append(float(np.sqrt(np.mean(ang**2))))
     pooled = np.concatenate([r_j[k] for r_j, k in zip(res, inl)])

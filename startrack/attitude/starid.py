@@ -41,13 +41,9 @@ import hashlib
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["PairTable", "pair_table", "triangle_candidates", "separation"]
+from startrack.sky.catalog import angular_separation
 
-
-def separation(u, v) -> np.ndarray:
-    """Angle (radians) between unit vectors `u` and `v` (..., 3), accurate at small angles."""
-    d = np.asarray(u, dtype=float) - np.asarray(v, dtype=float)
-    return 2.0 * np.arcsin(np.minimum(np.sqrt(np.einsum("...i,...i->...", d, d)) / 2.0, 1.0))
+__all__ = ["PairTable", "pair_table", "triangle_candidates"]
 
 
 class PairTable:
@@ -78,7 +74,7 @@ class PairTable:
         else:
             tree = cKDTree(v)
             pairs = tree.query_pairs(2.0 * np.sin(self.max_angle / 2.0), output_type="ndarray")
-        ang = separation(v[pairs[:, 0]], v[pairs[:, 1]]) if len(pairs) else np.zeros(0)
+        ang = angular_separation(v[pairs[:, 0]], v[pairs[:, 1]]) if len(pairs) else np.zeros(0)
         order = np.argsort(ang, kind="stable")
         self.angle = ang[order]
         self.i = pairs[order, 0].astype(np.int32)
@@ -177,7 +173,7 @@ def triangle_candidates(table: PairTable, det_vectors, *, abs_tol: float, scale_
         Largest side mismatch after the common scale, radians.
     """
     d = np.asarray(det_vectors, dtype=float)
-    t = np.array([separation(d[0], d[1]), separation(d[0], d[2]), separation(d[1], d[2])])
+    t = np.array([angular_separation(d[0], d[1]), angular_separation(d[0], d[2]), angular_separation(d[1], d[2])])
     tol = abs_tol + scale_tolerance * t
     a1, b1 = table.directed(t[0] - tol[0], t[0] + tol[0])
     a2, c2 = table.directed(t[1] - tol[1], t[1] + tol[1])
@@ -187,12 +183,12 @@ def triangle_candidates(table: PairTable, det_vectors, *, abs_tol: float, scale_
         return empty
     # the third side, computed directly (cheaper than a lookup in the table)
     v = table.vectors
-    t_bc = separation(v[b], v[c])
+    t_bc = angular_separation(v[b], v[c])
     ok = np.abs(t_bc - t[2]) <= tol[2]
     a, b, c, t_bc = a[ok], b[ok], c[ok], t_bc[ok]
     if len(a) == 0:
         return empty
-    tc = np.stack([separation(v[a], v[b]), separation(v[a], v[c]), t_bc], axis=1)
+    tc = np.stack([angular_separation(v[a], v[b]), angular_separation(v[a], v[c]), t_bc], axis=1)
     # one common scale s = catalogue / measured (least squares), then the shape misfit
     s = (tc @ t) / (t @ t)
     misfit = np.abs(tc - s[:, None] * t[None, :]).max(axis=1)

@@ -8,7 +8,7 @@ import logging
 
 import numpy as np
 
-from startrack._validate import check_odd_roi, check_positive
+from startrack._validate import check_odd_roi, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, as_roi_batch
 from startrack.centroid.cog import cog_with_flags
 from startrack.errors import CalibrationError, ParameterError
@@ -187,9 +187,8 @@ class CogLut(EstimatorBase):
         if lut is None and sigma_psf is None:
             raise ParameterError("`sigma_psf` is required (or pass a `lut`), got None")
         if sigma_psf is not None:
-            from startrack.centroid.fit import _sigma_setting
 
-            sigma_psf = _sigma_setting(sigma_psf)
+            sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         if lut is not None:
             if not callable(getattr(lut, "apply", None)):
                 raise ParameterError(f"`lut` must have an apply(offsets) method, got {type(lut).__name__}")

@@ -15,39 +15,12 @@ __all__ = ["ILSQF", "Lsq", "separable_fit"]
 
 import numpy as np
 
-from startrack._validate import check_finite, check_positive
+from startrack._validate import check_count, check_finite, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
 from startrack.centroid.cog import _weighted_cog
 from startrack.errors import ParameterError
 from startrack.flags import Flag
 from startrack.psf.models import gaussian_profiles
-
-
-def _check_iter(name, value):
-    if int(value) != value or value < 1:
-        raise ParameterError(f"`{name}` must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
-def _sigma_setting(value, name="sigma_psf"):
-    """PSF radius as a float (round PSF) or a tuple (sigma_x, sigma_y) (elliptical, axis-aligned), px.
-
-    A number must be finite and > 0 (returned as float, unchanged behaviour);
-    a pair must have length 2 with both finite and > 0. Anything else raises
-    ParameterError naming `name`.
-    """
-    if np.ndim(value) == 0:
-        check_positive(name, value)
-        return float(value)
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr) & (arr > 0)):
-        raise ParameterError(
-            f"`{name}` must be a finite number > 0 or a pair (sigma_x, sigma_y) of finite numbers > 0, got {value!r}"
-        )
-    return (float(arr[0]), float(arr[1]))
 
 
 def _sigma_xy(sigma):
@@ -208,7 +181,7 @@ def separable_fit(data, good, x, y, F, b, *, sigma, read_noise_e=None, free_b=Tr
     allocated once and reused; all per-profile arrays are contiguous.
     """
     n, k, _ = data.shape
-    sigma = _sigma_setting(sigma, "sigma")
+    sigma = check_sigma_psf("sigma", sigma)
     if work_dtype is None:
         ct = np.float32 if data.dtype == np.float32 else np.float64
     else:
@@ -316,7 +289,7 @@ def fisher_matrix(x, y, F, b, k, *, sigma, read_noise_e, free_b=True, good=None)
     F = np.atleast_1d(np.asarray(F, dtype=np.float64))
     b = np.broadcast_to(np.asarray(b, dtype=np.float64), x.shape)
     n = x.size
-    sx, sy = _sigma_xy(_sigma_setting(sigma, "sigma"))
+    sx, sy = _sigma_xy(check_sigma_psf("sigma", sigma))
     fx, dfx = gaussian_profiles(x, k, sx)
     fy, dfy = gaussian_profiles(y, k, sy)
     mu = F[:, None, None] * fy[:, :, None] * fx[:, None, :] + b[:, None, None]
@@ -392,12 +365,12 @@ class Lsq(EstimatorBase):
     accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, background=0.0, tol=1e-6, max_iter=30):
-        sigma_psf = _sigma_setting(sigma_psf)
+        sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         check_positive("tol", tol)
         self.sigma_psf = sigma_psf
         self.background = _background_setting(background)
         self.tol = float(tol)
-        self.max_iter = _check_iter("max_iter", max_iter)
+        self.max_iter = check_count("max_iter", max_iter)
         self._settings = {"sigma_psf": self.sigma_psf, "background": self.background, "tol": self.tol, "max_iter": self.max_iter}
 
     def fit(self, rois, mask=None):
@@ -459,12 +432,12 @@ class ILSQF(EstimatorBase):
     accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, background=0.0, xatol=1e-8, max_iter=10000):
-        sigma_psf = _sigma_setting(sigma_psf)
+        sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         check_positive("xatol", xatol)
         self.sigma_psf = sigma_psf
         self.background = _background_setting(background)
         self.xatol = float(xatol)
-        self.max_iter = _check_iter("max_iter", max_iter)
+        self.max_iter = check_count("max_iter", max_iter)
         self._settings = {"sigma_psf": self.sigma_psf, "background": self.background, "xatol": self.xatol, "max_iter": self.max_iter}
 
     def with_flags(self, rois, mask=None):

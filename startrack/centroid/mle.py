@@ -44,13 +44,11 @@ __all__ = ["Mle"]
 
 import numpy as np
 
-from startrack._validate import check_nonnegative, check_positive
+from startrack._validate import check_count, check_nonnegative, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
 from startrack.centroid.fit import (
     _background_setting,
-    _check_iter,
     _finish_fit,
-    _sigma_setting,
     _start,
     fisher_matrix,
     separable_fit,
@@ -111,14 +109,14 @@ class Mle(EstimatorBase):
     accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
     def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30):
-        sigma_psf = _sigma_setting(sigma_psf)
+        sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         check_nonnegative("read_noise_e", read_noise_e)
         check_positive("tol", tol)
         self.sigma_psf = sigma_psf
         self.read_noise_e = float(read_noise_e)
         self.background = _background_setting(background)
         self.tol = float(tol)
-        self.max_iter = _check_iter("max_iter", max_iter)
+        self.max_iter = check_count("max_iter", max_iter)
         self._settings = {
             "sigma_psf": self.sigma_psf, "read_noise_e": self.read_noise_e, "background": self.background,
             "tol": self.tol, "max_iter": self.max_iter,

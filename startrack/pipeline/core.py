@@ -27,11 +27,12 @@ import time
 
 import numpy as np
 
-from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive
+from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
 from startrack.acquire import core as detect
 from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack.flags import EXCLUDE_SCORING, Flag
 from startrack.table import Table, to_jsonable
+from startrack.units import ARCSEC_PER_RAD
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,6 @@ STAR_COLUMNS = ("x", "y", "flux_e", "peak", "snr", "roi_sum_e", "roi_x", "roi_y"
 CAMERA_COLUMNS = ("phi_x", "phi_y", "ux", "uy", "uz")
 TRUTH_COLUMNS = ("truth_id", "truth_x", "truth_y", "truth_flux_e", "err_x", "err_y", "roi_offset")
 
-_ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 
 _ESTIMATOR_CACHE: dict = {}
 _ESTIMATOR_CACHE_SIZE = 32
@@ -149,13 +149,6 @@ def _resolve_lut(lut, sigma_psf=None):
     return loader(lut, sigma_psf=sigma_psf) if takes_sigma and sigma_psf is not None else loader(lut)
 
 
-def _sigma_setting(value):
-    """sigma_psf as a float or a validated (sigma_x, sigma_y) tuple (ParameterError naming `sigma_psf`)."""
-    from startrack.centroid.fit import _sigma_setting as setting
-
-    return setting(value, "sigma_psf")
-
-
 def _round_sigma(sigma):
     """A float sigma: the geometric mean sqrt(sigma_x sigma_y) of a pair, a float as it is (None stays None)."""
     if isinstance(sigma, tuple):
@@ -182,10 +175,10 @@ def _resolve_sigma(sigma_psf, frame, saturation=None, elliptical=False):
             raise ParameterError(f"`sigma_psf`='auto' could not estimate the PSF width from this frame (got {s!r})")
         keep = {k: info[k] for k in ("n_fit", "n_candidates", "spread_x", "spread_y", "elongation") if k in info}
         if elliptical:
-            s = _sigma_setting((sx, sy))
+            s = check_sigma_psf("sigma_psf", (sx, sy))
         return s, {"sigma_x": float(sx), "sigma_y": float(sy), **keep}
     if sigma_psf is not None:
-        return _sigma_setting(sigma_psf), None
+        return check_sigma_psf("sigma_psf", sigma_psf), None
     return None, None
 
 
@@ -319,7 +312,7 @@ def _add_truth(stars, truth, camera, radius, shape):
         good = m & np.all(np.isfinite(stars.xy()), axis=1)
         if good.any():
             ang = camera.angle_between(stars.xy()[good], np.stack([tx[good], ty[good]], axis=1))
-            err[good] = ang * _ARCSEC_PER_RAD
+            err[good] = ang * ARCSEC_PER_RAD
         stars["err_arcsec"] = err
     stars["flags"] = stars["flags"] | np.where(m, 0, int(Flag.UNMATCHED))
     n_truth = int(np.count_nonzero(usable))
@@ -596,7 +589,7 @@ def process_frame(
     if isinstance(sigma_psf, str) and sigma_psf != "auto":
         raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
     if sigma_psf is not None and not isinstance(sigma_psf, str):
-        _sigma_setting(sigma_psf)
+        check_sigma_psf("sigma_psf", sigma_psf)
     rn = float(read_noise_e) if read_noise_e is not None else float(noise_e)
     meta["read_noise_e"] = rn
     meta["sigma_psf"] = sigma_psf

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .catalog import (
     V_ZERO_POINT_PHOTONS,
+    angular_separation,
     apply_proper_motion,
     default_bsc5_path,
     mag_to_electrons,
@@ -20,4 +21,4 @@ from .rotations import (
     radecroll_from_matrix,
 )
 
-__all__ = ['read_bsc5', 'default_bsc5_path', 'apply_proper_motion', 'radec_to_vectors', 'vectors_to_radec', 'stars_in_cone', 'mag_to_electrons', 'V_ZERO_POINT_PHOTONS', 'attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']
+__all__ = ['read_bsc5', 'default_bsc5_path', 'apply_proper_motion', 'radec_to_vectors', 'vectors_to_radec', 'angular_separation', 'stars_in_cone', 'mag_to_electrons', 'V_ZERO_POINT_PHOTONS', 'attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']

@@ -28,6 +28,7 @@ __all__ = [
     "apply_proper_motion",
     "radec_to_vectors",
     "vectors_to_radec",
+    "angular_separation",
     "stars_in_cone",
     "mag_to_electrons",
     "V_ZERO_POINT_PHOTONS",
@@ -181,6 +182,12 @@ def vectors_to_radec(v):
     ra = np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi)
     dec = np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1]))
     return ra, dec
+
+
+def angular_separation(u, v) -> np.ndarray:
+    """Angle (radians) between unit vectors `u` and `v` (..., 3), accurate at small angles (chord formula)."""
+    d = np.asarray(u, dtype=float) - np.asarray(v, dtype=float)
+    return 2.0 * np.arcsin(np.minimum(np.sqrt(np.einsum("...i,...i->...", d, d)) / 2.0, 1.0))
 
 
 def apply_proper_motion(catalog: Table, epoch: float, *, from_epoch: float | None = None) -> Table:
