@@ -38,17 +38,20 @@ import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from startrack import theory
-from startrack.centroid import get_centroider
-from startrack.psf.models import PixelGaussian
+from startrack import theory  # noqa: E402
+from startrack.centroid import get_centroider  # noqa: E402
+from startrack.psf import PixelGaussian  # noqa: E402
 
-#: the paper's Table 1 (relative time to the CoG, Matlab, 7x7 ROI), NOTES.md order
+#: the paper's Table 1 (relative time to the CoG, Matlab, 7x7 ROI), in the order of the paper's Table 1
+#: (docs/paper_notes.md)
 PAPER_TABLE1 = {
     "cog": 1.0, "cog_linear": 1.0, "cog_lut": 3.4, "iwcog": 13.7, "cog_threshold": 2.5,
     "gauss_regression": 16.8, "ilsqf": 2595.0,
 }
 #: the issue's targets: max ratio to cog
-TARGET_RATIO = {"cog_lut": 1.5, "cog_linear": 1.2, "cog_threshold": 2.0, "iwcog": 8.0, "gauss_regression": 5.0, "mle": 30.0}
+TARGET_RATIO = {
+    "cog_lut": 1.5, "cog_linear": 1.2, "cog_threshold": 2.0, "iwcog": 8.0, "gauss_regression": 5.0, "mle": 30.0,
+}
 TARGET_MLE_RATE_7 = 300_000.0
 TARGET_LSQ_SPEEDUP = 100.0
 
@@ -134,10 +137,13 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
             for label, name, settings in estimators(sigma, k, read_noise_e):
                 est = get_centroider(name, **settings)
                 est(data[:100])  # warm-up: LUTs, caches
-                cpu, cpu_cog, ratio, xy = paired(lambda: est(data), lambda: cog(data), repeat)
+                cpu, cpu_cog, ratio, xy = paired(
+                    lambda est=est, data=data: est(data), lambda cog=cog, data=data: cog(data), repeat
+                )
                 err = xy[:, 0].astype(float) - x0
                 rows[label] = {
-                    "name": name, "settings": {a: (b if not isinstance(b, float) else round(b, 6)) for a, b in settings.items()},
+                    "name": name,
+                    "settings": {a: (b if not isinstance(b, float) else round(b, 6)) for a, b in settings.items()},
                     "n": n, "cpu_s": cpu, "cog_cpu_s_paired": cpu_cog, "paired_ratio": ratio, "rois_per_s": n / cpu,
                     "rms_x": float(np.sqrt(np.nanmean(err**2))), "nan_fraction": float(np.isnan(err).mean()),
                 }
@@ -150,7 +156,7 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
             except ImportError:  # pragma: no cover
                 pass
             for label, fn, name in slow:
-                cpu, wall, xy = timed(lambda: fn(data[:m]), 1)
+                cpu, wall, xy = timed(lambda fn=fn, data=data, m=m: fn(data[:m]), 1)
                 err = xy[:, 0].astype(float) - x0[:m]
                 rows[label] = {
                     "name": name, "n": m, "cpu_s": cpu, "wall_s": wall, "rois_per_s": m / cpu, "extrapolated": True,
@@ -182,7 +188,8 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
                 "targets": {
                     "mle_rois_per_s_7x7": TARGET_MLE_RATE_7 if k == 7 else None,
                     "mle_meets_rate": bool(rows["mle"]["rois_per_s"] >= TARGET_MLE_RATE_7) if k == 7 else None,
-                    "lsq_speedup_target": TARGET_LSQ_SPEEDUP, "lsq_meets_speedup": bool(lsq_speedup >= TARGET_LSQ_SPEEDUP),
+                    "lsq_speedup_target": TARGET_LSQ_SPEEDUP,
+                    "lsq_meets_speedup": bool(lsq_speedup >= TARGET_LSQ_SPEEDUP),
                 },
             })
     return results
@@ -190,11 +197,13 @@ def run(n, sizes, dtypes, sigma, n_photons, read_noise_e, repeat, n_slow, seed):
 
 def print_table(results):
     for res in results:
-        print(f"\n== ROI {res['roi']}x{res['roi']}, {res['dtype']}, sigma_psf {res['sigma_psf']}, Np {res['n_photons']:g}, "
-              f"read noise {res['read_noise_e']} e-; CRLB {res['crlb_x']:.5f} px; theory CoG/full/linear "
-              f"{res['theory_centroid_error']['none']:.5f}/{res['theory_centroid_error']['full']:.5f}/"
+        print(f"\n== ROI {res['roi']}x{res['roi']}, {res['dtype']}, sigma_psf {res['sigma_psf']}, "
+              f"Np {res['n_photons']:g}, read noise {res['read_noise_e']} e-; CRLB {res['crlb_x']:.5f} px; "
+              f"theory CoG/full/linear {res['theory_centroid_error']['none']:.5f}/"
+              f"{res['theory_centroid_error']['full']:.5f}/"
               f"{res['theory_centroid_error']['linear']:.5f} px")
-        print(f"{'estimator':24s} {'n':>7s} {'ROIs/s':>12s} {'x cog':>9s} {'paper':>7s} {'target':>7s} {'RMS x px':>9s} {'RMS/CRLB':>8s} {'NaN':>6s}")
+        print(f"{'estimator':24s} {'n':>7s} {'ROIs/s':>12s} {'x cog':>9s} {'paper':>7s} {'target':>7s} "
+              f"{'RMS x px':>9s} {'RMS/CRLB':>8s} {'NaN':>6s}")
         for label, r in res["estimators"].items():
             paper = "" if r["paper_table1_ratio"] is None else f"{r['paper_table1_ratio']:g}"
             tgt = "" if r["target_ratio"] is None else f"<={r['target_ratio']:g}" + ("" if r["meets_target"] else "!")
@@ -221,7 +230,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     results = run(a.n, a.sizes, a.dtypes, a.sigma, a.n_photons, a.read_noise, a.repeat, a.n_slow, a.seed)
     print_table(results)
-    meta = {"command": "python scripts/bench_estimators.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
+    cmd_args = argv if argv is not None else __import__("sys").argv[1:]
+    meta = {"command": "python scripts/bench_estimators.py " + " ".join(cmd_args),
             "python": platform.python_version(), "numpy": np.__version__, "machine": platform.machine(),
             "cpu_count": os.cpu_count(), "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "timing": "median CPU time (time.process_time) of --repeat runs, one thread"}

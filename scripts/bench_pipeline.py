@@ -39,12 +39,12 @@ import numpy as np  # noqa: E402
 
 cv2.setNumThreads(1)
 
-from startrack.camera import Camera
-from startrack.detector import Detector
-from startrack.pipeline.core import match_to_truth, process_frame
-from startrack.psf.models import PixelGaussian
-from startrack.rendering.core import render_field
-from startrack.table import to_jsonable
+from startrack.camera import Camera  # noqa: E402
+from startrack.detector import Detector  # noqa: E402
+from startrack.pipeline import match_to_truth, process_frame  # noqa: E402
+from startrack.psf import PixelGaussian  # noqa: E402
+from startrack.rendering import render_field  # noqa: E402
+from startrack.table import to_jsonable  # noqa: E402
 
 
 def timed(fn, repeats):
@@ -107,7 +107,7 @@ def main(argv=None):
         est, roi = spec.split(":")
         kw = dict(estimator=est, roi=int(roi), sigma_psf=sg, camera=cam)
         process_frame(frame, **kw)  # warm up: imports, model LUT (cached)
-        t, stars, _ = timed(lambda: process_frame(frame, **kw), args.repeats)
+        t, stars, _ = timed(lambda kw=kw: process_frame(frame, **kw), args.repeats)
         steps = {}
         for _ in range(5):
             for k, v in process_frame(frame, **kw).meta["timings_ms"].items():

@@ -26,8 +26,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 from startrack.detector import Detector
-from startrack.psf.models import Airy, PixelGaussian
-from startrack.rendering.core import mean_signal, random_stars, render
+from startrack.psf import Airy, PixelGaussian
+from startrack.rendering import mean_signal, random_stars, render
 
 
 def _time(fn, repeats):
@@ -70,8 +70,8 @@ def main(argv=None) -> int:
             t_render, t_noise, t_signal = [], [], []
             for _ in range(args.repeats):  # interleaved so that machine noise hits both alike
                 t_noise += _time(lambda: det.noise_frame(rng), 1)
-                t_render += _time(lambda: render(stars, psf, det, rng=rng, stamp_size=k), 1)
-                t_signal += _time(lambda: mean_signal(stars, psf, shape, stamp_size=k), 1)
+                t_render += _time(lambda stars=stars, psf=psf, k=k: render(stars, psf, det, rng=rng, stamp_size=k), 1)
+                t_signal += _time(lambda stars=stars, psf=psf, k=k: mean_signal(stars, psf, shape, stamp_size=k), 1)
             med = {k: float(np.median(v)) for k, v in
                    (("render_s", t_render), ("noise_s", t_noise), ("signal_only_s", t_signal))}
             results.append({

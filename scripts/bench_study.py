@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
-from startrack.study.core import StudyConfig, run_study
+from startrack.study import StudyConfig, run_study
 
 CHEAP = ["cog", "cog_lut", "cog_linear", {"name": "cog_threshold", "settings": {"n_sigma": 3.0}, "label": "thr3"},
          {"name": "iwcog", "settings": {"weight": "pixel"}, "label": "iwcog_pix"}, "gauss_regression"]

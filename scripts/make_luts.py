@@ -5,7 +5,7 @@
 One LUT family file per ROI size, ``startrack/calib/cog_roi<k>.npz`` +
 ``.json``: the noise-free CoG S-curve f_lu(x0) (paper Eq. 24, 27) for a
 PixelGaussian PSF at every sigma_psf of the grid, on the same 2001 nodes over
-x0 in [-k/2, k/2] that :func:`startrack.calibration.model_lut` uses, so a
+x0 in [-k/2, k/2] that :func:`startrack.lut.model_lut` uses, so a
 shipped LUT equals the model LUT. 22 sigmas x 3 ROI sizes x 2001 float64
 nodes: about 1 MB in all (a 0.01 step would be about 5 MB).
 """
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from startrack.lut.core import CALIB_DIR, LutFamily, model_lut
-from startrack.psf.models import PixelGaussian
+from startrack.lut import CALIB_DIR, LutFamily, model_lut
+from startrack.psf import PixelGaussian
 
 
 def make_family(estimator: str, roi: int, sigmas) -> LutFamily:
@@ -53,7 +53,8 @@ def main(argv=None) -> int:
         npz, js = fam.save(args.out / f"{args.estimator}_roi{k}")
         size = npz.stat().st_size + js.stat().st_size
         total += size
-        print(f"{npz.name}: {len(sigmas)} sigmas {sigmas[0]:g}..{sigmas[-1]:g}, {fam.true.size} nodes, {size / 1e3:.0f} kB")
+        print(f"{npz.name}: {len(sigmas)} sigmas {sigmas[0]:g}..{sigmas[-1]:g}, {fam.true.size} nodes, "
+              f"{size / 1e3:.0f} kB")
     print(f"total {total / 1e6:.2f} MB in {args.out}")
     return 0
 

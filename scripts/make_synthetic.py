@@ -15,14 +15,15 @@ from pathlib import Path
 
 from startrack.camera import Camera
 from startrack.detector import Detector
-from startrack.psf.models import Airy, PixelGaussian
-from startrack.rendering.core import render_field, render_sky_field, save_render
+from startrack.psf import Airy, PixelGaussian
+from startrack.rendering import render_field, render_sky_field, save_render
 
 SHAPE = (512, 512)
 
 #: (name, description, how to render)
 FIELDS = [
-    ("gauss_s060_n50", "50 random stars, PixelGaussian sigma 0.6 px, read noise 10 e-, background 50 e-, offset 100 ADU",
+    ("gauss_s060_n50", "50 random stars, PixelGaussian sigma 0.6 px, read noise 10 e-, background 50 e-, "
+                       "offset 100 ADU",
      lambda: render_field(SHAPE, 50, PixelGaussian(0.6), Detector(SHAPE, read_noise_e=10.0, background_e=50.0,
                                                                  offset_adu=100.0), seed=1, min_separation=10.0)),
     ("gauss_s085_n100", "100 random stars, PixelGaussian sigma 0.85 px, read noise 10 e-, background 100 e-, "

@@ -36,17 +36,17 @@ table per axis); "+ blind LUT" corrects the estimator's raw offsets with
 detections of the OTHER three frames (no truth, no catalogue: it assumes only
 uniform sub-pixel phases), so no frame is corrected with its own stars.
 
-``--analyse`` adds the residual-floor analysis (notes/issue8.md, "Elliptical
-PSF and the residual floor"): the zenith from the nominal altitudes and the
-differential refraction R = r0 tan z; the correlation of neighbouring stars'
-residuals against a white-noise null passed through the same fit; the
-pixel-phase term a sin(2 pi phase) fitted on three frames and tested on the
-fourth; the uniformity of measured sub-pixel phases; lens models with one lens
-for the four frames and a free principal point; BSC5 rounding.
+``--analyse`` adds the residual-floor analysis (docs/validation.md, section
+"What limits the residuals on the real frames"): the zenith from the nominal
+altitudes and the differential refraction R = r0 tan z; the correlation of
+neighbouring stars' residuals against a white-noise null passed through the
+same fit; the pixel-phase term a sin(2 pi phase) fitted on three frames and
+tested on the fourth; the uniformity of measured sub-pixel phases; lens models
+with one lens for the four frames and a free principal point; BSC5 rounding.
 
 Run::
 
-    OPENBLAS_NUM_THREADS=1 python scripts/real_residuals.py [--analyse] [--out notes/real_residuals.json]
+    OPENBLAS_NUM_THREADS=1 python scripts/real_residuals.py [--analyse] [--out real_residuals.json]
 
 It prints a Markdown table (and the analysis). Takes 4-10 s on this machine.
 """
@@ -121,12 +121,12 @@ def _apply_lut(table, lut):
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
     import cv2
 
-    from startrack.attitude import core as A
+    import startrack.attitude as A
+    from startrack.camera import Camera
     from startrack.flags import BAD, Flag
     from startrack.io.real import read_real_frame
-    from startrack.lut.core import blind_lut
-    from startrack.pipeline import solve_frame
-    from startrack.pipeline.core import process_frame
+    from startrack.lut import blind_lut
+    from startrack.pipeline import process_frame, solve_frame
     from startrack.pipeline.sigma import estimate_sigma
     from startrack.sky.catalog import angular_separation
     from startrack.units import RAD_PER_ARCSEC
@@ -158,9 +158,9 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             sig = (float(sx), float(sy)) if "pair" in mode else sigma
             tables[label] = process_frame(rf.data, estimator=est, roi=roi, sigma_psf=sig, background="local",
                                           saturation=rf.saturation, gain_e_per_adu=gain)
-        per_frame.append({"name": name, "sigma_x": sx, "sigma_y": sy, "ref": ref, "tables": tables, "shape": rf.data.shape,
-                          "stars": stars_ref, "idrow": idrow, "sigma": sigma, "noise_adu": noise, "gain": gain,
-                          "flux_by_id": flux})
+        per_frame.append({"name": name, "sigma_x": sx, "sigma_y": sy, "ref": ref, "tables": tables,
+                          "shape": rf.data.shape, "stars": stars_ref, "idrow": idrow, "sigma": sigma,
+                          "noise_adu": noise, "gain": gain, "flux_by_id": flux})
     # "blind" variants: the estimator's raw offsets corrected by a blind LUT (calibration.blind_lut: no truth, no
     # catalogue, uniform sub-pixel phases assumed) made from the detections of the OTHER three frames
     blind_info = {}
@@ -207,7 +207,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
                                            clip=np.inf)
             res_all.append(res)
             fits[label].append({"xy": xy, "vec": vec, "R": R, "lens": lens, "res": res})
-            v_det = lens.unproject(xy)
+            v_det = lens.pixels_to_vectors(xy)
             ang_all.append(angular_separation(v_det, vec @ R.T) / RAD_PER_ARCSEC)
             n_par += 5
         res = np.concatenate(res_all)
@@ -226,8 +226,8 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             continue
         F = fits[label]
         h, w = per_frame[0]["shape"]
-        start = A.Lens(float(np.median([ft["lens"].focal_length_px for ft in F])),
-                       float(np.median([ft["lens"].k1 for ft in F])), (w - 1) / 2.0, (h - 1) / 2.0, (h, w))
+        start = Camera(shape=(h, w), focal_length_px=float(np.median([ft["lens"].focal_length_px for ft in F])),
+                       dist_coeffs=[float(np.median([ft["lens"].k1 for ft in F])), 0.0, 0.0, 0.0])
         cal = A.calibrate_camera([(ft["xy"], ft["vec"], ft["R"]) for ft in F], (h, w), lens=start, clip=np.inf)
         rows.append({"estimator": f"{label}, joint camera", "n_stars": int(cal.n_fit.sum()),
                      "rms_x_px": float(cal.pooled_rms_px[0]), "rms_y_px": float(cal.pooled_rms_px[1]),
@@ -239,19 +239,21 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
                         "per_frame_f": [float(ft["lens"].focal_length_px) for ft in F]}
         log(f"joint camera, {label}: f {cal.lens.focal_length_px:.2f} +- {cal.sigma['focal_length_px']:.2f} px, "
             f"k1 {cal.lens.k1:.4f} +- {cal.sigma['k1']:.4f} (per frame {np.round(joint[label]['per_frame_k1'], 3)}), "
-            f"principal point ({cal.lens.cx:.1f} +- {cal.sigma['cx']:.1f}, {cal.lens.cy:.1f} +- {cal.sigma['cy']:.1f}), "
+            f"principal point ({cal.lens.cx:.1f} +- {cal.sigma['cx']:.1f}, "
+            f"{cal.lens.cy:.1f} +- {cal.sigma['cy']:.1f}), "
             f"FOV {cal.fov_deg:.5f} deg; RMS {cal.pooled_rms_px[0]:.4f}/{cal.pooled_rms_px[1]:.4f} px "
             f"({cal.n_params} parameters)")
     # noise floor: the Cramer-Rao bound of each common star, in electrons with the gain estimated from the
     # background (flux from CoG 5x5; the background noise, shot noise of the sky, as pixel noise)
-    from startrack.theory.core import crlb
+    from startrack.theory import crlb
 
     cr = np.concatenate([crlb(np.maximum(f["flux"], 1.0) * f["gain"], f["sigma"], f["noise_adu"] * f["gain"])
                          for f in per_frame])
     rows.append({"estimator": "CRLB (noise floor)", "n_stars": int(len(cr)), "rms_x_px": float(np.sqrt(np.mean(cr**2))),
                  "rms_y_px": float(np.sqrt(np.mean(cr**2))), "rms_x_px_dof": float("nan"),
                  "rms_y_px_dof": float("nan"), "rms_arcsec": float("nan")})
-    info = {"blind_luts": blind_info, "joint_camera": joint, "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
+    info = {"blind_luts": blind_info, "joint_camera": joint,
+            "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
                         "n_common": len(f["common"]), "common_hr": f["common"]} for f in per_frame]}
     return rows, info, {"fits": fits, "frames": per_frame}
 
@@ -325,7 +327,7 @@ def _neighbour_correlation(res_list, xy_list, bins):
 def _camera_fit(fit_list, *, shared_lens=False, principal_point=False, vec_fn=None):
     """Attitude per frame plus a lens fitted to all frames together or per frame; returns (residuals, n_params, lens).
 
-    Lens: pinhole + OpenCV k1 (``attitude.Lens``); `shared_lens`: one focal length and k1 for the four frames (one
+    Lens: pinhole + OpenCV k1 (``camera.Camera``); `shared_lens`: one focal length and k1 for the four frames (one
     camera, one night); `principal_point`: a free (cx, cy) common to the frames (else the image centre).
     """
     from scipy.optimize import least_squares
@@ -350,13 +352,14 @@ def _camera_fit(fit_list, *, shared_lens=False, principal_point=False, vec_fn=No
             lens = ft["lens"].replace(focal_length_px=lens0.focal_length_px * (1 + lp[j, 0]), k1=float(lp[j, 1]),
                                       cx=float(cxy[0]), cy=float(cxy[1]))
             v = ft["vec"] if vec_fn is None else vec_fn(ft["vec"])
-            out.append(lens.project(v @ R.T) - ft["xy"])
+            out.append(lens.vectors_to_pixels(v @ R.T) - ft["xy"])
         return np.concatenate(out)
 
     k1 = [ft["lens"].k1 for ft in fit_list]
     lp0 = [[0.0, float(np.mean(k1))]] if shared_lens else [[ft["lens"].focal_length_px / lens0.focal_length_px - 1, k]
                                                            for ft, k in zip(fit_list, k1)]
-    p0 = np.concatenate([np.zeros(3 * nf), np.ravel(lp0)] + ([np.array([lens0.cx, lens0.cy])] if principal_point else []))
+    p0 = np.concatenate([np.zeros(3 * nf), np.ravel(lp0)]
+                        + ([np.array([lens0.cx, lens0.cy])] if principal_point else []))
     sol = least_squares(lambda p: resid(p).ravel(), p0, method="lm", x_scale="jac")
     return resid(sol.x), len(p0), unpack(sol.x)
 
@@ -365,10 +368,10 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
                                      "cog_lut 3x3 (sx, sy)", "cog 3x3"), *, n_null=100, rng=0, log=print):
     """What limits the residuals: field terms (refraction, smooth patterns), white per-star errors, pixel phase.
 
-    Prints (and returns as a dict) the numbers quoted in notes/issue8.md, section "Elliptical PSF and the
-    residual floor". Each test uses the same 65 common stars and the per-frame attitude + f + k1 fit.
+    Prints (and returns as a dict) the numbers quoted in docs/validation.md, section "What limits the
+    residuals on the real frames". Each test uses the same 65 common stars and the per-frame attitude + f + k1 fit.
     """
-    from startrack.attitude import core as A
+    import startrack.attitude as A
     from startrack.sky.catalog import read_bsc5
 
     out = {}
@@ -376,13 +379,14 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
     # 1. the zenith from the nominal altitudes, and differential refraction R = r0 tan z
     Z, lat, lst, az, alt_res = _zenith(per_frame)
     zb = [float(np.degrees(np.arccos(f["ref"].rotation.T[:, 2] @ Z))) for f in per_frame]
-    log(f"zenith fit: latitude {lat:.1f} deg, LST {lst:.2f} h; boresight altitude residuals {np.round(alt_res, 1)} deg, "
+    log(f"zenith fit: latitude {lat:.1f} deg, LST {lst:.2f} h; "
+        f"boresight altitude residuals {np.round(alt_res, 1)} deg, "
         f"azimuths {np.round(az, 1)} (names {NOMINAL_AZ_DEG}); zenith distances {np.round(zb, 1)} deg")
     out["zenith"] = {"latitude_deg": lat, "lst_h": lst, "azimuth_deg": az.tolist(), "zenith_distance_deg": zb}
     # size of the refraction pattern left by the fit (model positions refitted without refraction)
     pat = []
-    for f, ft in zip(per_frame, fits[labels[0]]):
-        xy_model = ft["lens"].project(_refract(ft["vec"], Z, 57.0) @ ft["R"].T)
+    for _f, ft in zip(per_frame, fits[labels[0]]):
+        xy_model = ft["lens"].vectors_to_pixels(_refract(ft["vec"], Z, 57.0) @ ft["R"].T)
         _, _, _, r = A.fit_camera(xy_model, ft["vec"], ft["R"], ft["lens"], clip=np.inf)
         pat.append(np.sqrt(np.mean(r**2, axis=0)))
     log("refraction (r0 = 57\"): pattern left after the attitude + f + k1 fit, RMS x/y px per frame: "
@@ -392,8 +396,10 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
     for lab in labels:
         row = []
         for r0 in (0.0, 30.0, 57.0, 90.0):
-            res = np.concatenate([A.fit_camera(ft["xy"], _refract(ft["vec"], Z, r0), ft["R"], ft["lens"], clip=np.inf)[3]
-                                  for ft in fits[lab]])
+            res = np.concatenate([
+                A.fit_camera(ft["xy"], _refract(ft["vec"], Z, r0), ft["R"], ft["lens"], clip=np.inf)[3]
+                for ft in fits[lab]
+            ])
             row.append(np.sqrt(np.mean(res**2, axis=0)).tolist())
         scan[lab] = row
         log(f"  {lab}: RMS x/y with r0 = 0, 30, 57, 90\": " + ", ".join(f"{a:.4f}/{b:.4f}" for a, b in row))
@@ -442,7 +448,8 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
     for lab in per_frame[0]["phases"]:
         ph = np.concatenate([f["phases"][lab] for f in per_frame])
         c = np.mean(np.cos(2 * np.pi * ph), axis=0)
-        out["phase_uniformity"][lab] = {"n": int(len(ph)), "mean_cos": c.tolist(), "sd": float(1 / np.sqrt(2 * len(ph)))}
+        out["phase_uniformity"][lab] = {"n": int(len(ph)), "mean_cos": c.tolist(),
+                                        "sd": float(1 / np.sqrt(2 * len(ph)))}
         if lab in labels or lab.endswith("blind LUT"):
             log(f"measured phases, {lab}: n {len(ph)} (SNR >= 20), <cos 2 pi phi> x {c[0]:.3f} y {c[1]:.3f} "
                 f"(uniform: 0 +- {1 / np.sqrt(2 * len(ph)):.3f})")
@@ -460,9 +467,10 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
             rows.append({"model": name, "n_params": m, "rms": rms.tolist(), "rms_dof": (rms * dof).tolist(),
                          "cx": float(cxy[0]), "cy": float(cxy[1]), "rss": float(np.sum(r**2))})
         out["lens_models"][lab] = rows
-        log(f"lens models, {lab}: " + "; ".join(f"{q['model']} ({q['n_params']} par) {q['rms'][0]:.4f}/{q['rms'][1]:.4f}"
-                                                f" dof-corr {q['rms_dof'][0]:.4f}/{q['rms_dof'][1]:.4f}"
-                                                for q in rows)
+        log(f"lens models, {lab}: "
+            + "; ".join(f"{q['model']} ({q['n_params']} par) {q['rms'][0]:.4f}/{q['rms'][1]:.4f}"
+                        f" dof-corr {q['rms_dof'][0]:.4f}/{q['rms_dof'][1]:.4f}"
+                        for q in rows)
             + f"; principal point ({rows[-1]['cx']:.1f}, {rows[-1]['cy']:.1f}) vs centre (511.5, 383.5)")
     # 5. catalogue rounding (ASCII BSC5: RA to 0.1 s, Dec to 1"), checked on the binary, RMS per axis
     cat = read_bsc5()
@@ -488,7 +496,7 @@ def crosstalk_bias(cases=((0.55, 0.0), (0.45, 0.05), (0.40, 0.08), (0.35, 0.10),
     from scipy.ndimage import convolve1d
 
     from startrack.centroid import get_centroider
-    from startrack.psf.models import PixelGaussian
+    from startrack.psf import PixelGaussian
     from startrack.psf.width import fit_star
 
     x0 = np.linspace(-0.5, 0.5, 41)

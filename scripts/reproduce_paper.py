@@ -18,7 +18,7 @@ import shutil
 import time
 from pathlib import Path
 
-from startrack.paper.reproduce import reproduce
+from startrack.paper import reproduce
 
 TARGETS = ["table2", "table1", "fig3", "fig4", "fig5", "fig6", "fig7"]
 

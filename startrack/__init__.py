@@ -28,7 +28,7 @@ from startrack.errors import (
     StudyError,
 )
 from startrack.flags import Flag
-from startrack.psf.models import PSF, Airy, ImagePSF, PixelGaussian
+from startrack.psf import PSF, Airy, ImagePSF, PixelGaussian
 from startrack.table import Table
 
 #: public name -> module it lives in (loaded on first access, PEP 562)

@@ -4,4 +4,7 @@ import sys
 
 from startrack.cli import main
 
-sys.exit(main())
+__all__: list = []
+
+if __name__ == "__main__":
+    sys.exit(main())

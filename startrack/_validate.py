@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-__all__ = ['check_positive', 'check_nonnegative', 'check_finite', 'check_odd_roi', 'check_choice', 'check_frame_shape', 'check_points']
+__all__ = [
+    'check_positive', 'check_nonnegative', 'check_finite', 'check_odd_roi', 'check_choice', 'check_frame_shape',
+    'check_points',
+]
 
 import numpy as np
 

@@ -1,4 +1,4 @@
-"""Camera geometry: pixels <-> angles <-> unit vectors, and attitude.
+"""Camera geometry: pixels <-> angles <-> unit vectors, and sky projection.
 
 Frames
 ------
@@ -8,28 +8,83 @@ is OpenCV's camera frame; it is right-handed.
 
 Attitude: a rotation matrix ``R`` with ``v_cam = R @ v_icrs`` for unit
 vectors; its rows are the camera x, y and z axes in ICRS. It is built from
-(RA, Dec, roll) in the tetra3 convention (``shared/data/real/SOURCES.md``):
+(RA, Dec, roll) in the tetra3 convention (:mod:`startrack.sky.rotations`):
 RA and Dec of the boresight, and roll the angle of celestial north from image
 up (towards y = 0), positive counter-clockwise as the image is displayed (row
 0 at the top); the sky is not mirrored, so with roll 0 north is up and east
-is left. Checked against the published solution of a real tetra3 frame
-(``tests/test_camera.py``).
+is left. ``tests/camera/test_camera.py`` checks it: against the published
+solution of a real tetra3 frame
+(``test_catalogue_projection_matches_real_tetra3_frame``: the mirrored roll
+puts the catalogue nowhere near the stars) and, for random pointings, the
+direction of north on the image (``test_attitude_round_trip_random``).
 
 Projection: pinhole, ``x = cx + fx X/Z``, ``y = cy + fy Y/Z``, with focal
-lengths in pixels, and optionally OpenCV distortion coefficients (then
-``cv2.projectPoints`` / ``cv2.undistortPoints`` do the work).
+lengths in pixels, and optionally OpenCV distortion coefficients. With only
+the radial term k1 non-zero (the model the attitude fit uses,
+:mod:`startrack.attitude`) the projection ``x = cx + fx u (1 + k1 r^2)``,
+``y = cy + fy v (1 + k1 r^2)`` (u = X/Z, v = Y/Z, r^2 = u^2 + v^2) and its
+inverse (Newton's method on the radius) are computed with numpy; other
+coefficients go through ``cv2.projectPoints`` / ``cv2.undistortPoints``.
+
+A :class:`Camera` is immutable: :meth:`Camera.replace` returns a changed copy.
 """
 
 from __future__ import annotations
 
 __all__ = ['Camera']
 
+import math
+
+import cv2
 import numpy as np
 
 from startrack._validate import check_choice, check_finite, check_frame_shape, check_points, check_positive
 from startrack.errors import ParameterError, ShapeError
-from startrack.sky.catalog import radec_to_vectors, vectors_to_radec
+from startrack.sky.catalog import angular_separation, radec_to_vectors, vectors_to_radec
 from startrack.sky.rotations import as_attitude_matrix
+
+#: the keywords of :meth:`Camera.replace`
+_REPLACEABLE = frozenset({"shape", "focal_length_px", "principal_point", "cx", "cy", "k1", "dist_coeffs",
+                          "pixel_pitch_um"})
+
+
+def _focal_pair(value):
+    """(fx, fy) of a focal length in pixels given as a number or a pair (not yet checked to be > 0)."""
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return float(value), float(value)
+    f = np.atleast_1d(np.asarray(value, dtype=float))
+    if f.shape not in ((1,), (2,)):
+        raise ShapeError(f"`focal_length_px` must be a number or (fx, fy), got {value!r}")
+    return (float(f[0]), float(f[0])) if f.size == 1 else (float(f[0]), float(f[1]))
+
+
+def _dist_coeffs(value):
+    """OpenCV distortion coefficients as a read-only float array, or None when absent or all zero."""
+    if value is None:
+        return None
+    d = np.array(value, dtype=float).ravel()
+    if d.size not in (4, 5, 8, 12, 14):
+        raise ShapeError(f"`dist_coeffs` must have 4, 5, 8, 12 or 14 elements (OpenCV), got {d.size}")
+    check_finite("dist_coeffs", d)
+    if not np.count_nonzero(d):
+        return None
+    d.flags.writeable = False
+    return d
+
+
+def _derive(fields: dict) -> None:
+    """Set the derived entries of a Camera's attribute dict: k1 and whether k1 is the only distortion term."""
+    d = fields["dist_coeffs"]
+    fields["_k1"] = 0.0 if d is None else float(d[0])
+    fields["_radial"] = d is None or not np.count_nonzero(d[1:])
+
+
+def _finite_float(name: str, value) -> float:
+    """`value` as a float; ParameterError naming `name` unless finite (a fast path for scalars)."""
+    x = float(value)
+    if not math.isfinite(x):
+        check_finite(name, x)
+    return x
 
 
 class Camera:
@@ -60,6 +115,11 @@ class Camera:
     are phi_x = atan((x - cx)/fx) = atan((x - cx) p / f), phi_y likewise
     (p the pitch, f the focal length in the same units).
 
+    The camera is immutable (its attributes cannot be set; `dist_coeffs` is a
+    read-only array) and compares equal to a camera with the same parameters.
+    :meth:`replace` gives a changed copy; :attr:`k1` is the radial term
+    ``dist_coeffs[0]``.
+
     Examples
     --------
     >>> cam = Camera(focal_length_mm=35.3, pixel_pitch_um=6.9, shape=(768, 1024))
@@ -68,6 +128,8 @@ class Camera:
     >>> cam = Camera.from_fov(11.425367, (768, 1024))
     >>> round(cam.fov_deg(), 6)
     11.425367
+    >>> cam.replace(k1=0.05).dist_coeffs.tolist()
+    [0.05, 0.0, 0.0, 0.0]
     """
 
     def __init__(
@@ -83,9 +145,9 @@ class Camera:
     ):
         if shape is None:
             raise ParameterError("`shape` (H, W) is required, got None")
-        self.shape = check_frame_shape("shape", shape)
-        h, w = self.shape
-        self.pixel_pitch_um = None if pixel_pitch_um is None else float(check_positive("pixel_pitch_um", pixel_pitch_um))
+        shape = check_frame_shape("shape", shape)
+        h, w = shape
+        pitch = None if pixel_pitch_um is None else float(check_positive("pixel_pitch_um", pixel_pitch_um))
         if camera_matrix is not None:
             K = np.asarray(camera_matrix, dtype=float)
             if K.shape != (3, 3):
@@ -96,13 +158,10 @@ class Camera:
             fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
         else:
             if focal_length_px is not None:
-                f = np.atleast_1d(np.asarray(focal_length_px, dtype=float))
-                if f.shape not in ((1,), (2,)):
-                    raise ShapeError(f"`focal_length_px` must be a number or (fx, fy), got {focal_length_px!r}")
-                fx, fy = (f[0], f[0]) if f.size == 1 else (f[0], f[1])
+                fx, fy = _focal_pair(focal_length_px)
             elif focal_length_mm is not None and pixel_pitch_um is not None:
                 check_positive("focal_length_mm", focal_length_mm)
-                fx = fy = 1000.0 * float(focal_length_mm) / self.pixel_pitch_um
+                fx = fy = 1000.0 * float(focal_length_mm) / pitch
             else:
                 raise ParameterError(
                     "give `focal_length_mm` and `pixel_pitch_um`, or `focal_length_px`, or `camera_matrix` "
@@ -114,15 +173,105 @@ class Camera:
                 cx, cy = (float(v) for v in principal_point)
         check_positive("focal_length_px", [fx, fy])
         check_finite("principal_point", [cx, cy])
-        self.fx, self.fy, self.cx, self.cy = float(fx), float(fy), float(cx), float(cy)
-        if dist_coeffs is not None:
-            d = np.asarray(dist_coeffs, dtype=float).ravel()
-            if d.size not in (4, 5, 8, 12, 14):
-                raise ShapeError(f"`dist_coeffs` must have 4, 5, 8, 12 or 14 elements (OpenCV), got {d.size}")
-            check_finite("dist_coeffs", d)
-            self.dist_coeffs = None if not np.any(d) else d
-        else:
-            self.dist_coeffs = None
+        self._set(shape, pitch, float(fx), float(fy), float(cx), float(cy), _dist_coeffs(dist_coeffs))
+
+    def _set(self, shape, pixel_pitch_um, fx, fy, cx, cy, dist_coeffs):
+        """Store the (checked) parameters, once."""
+        f = self.__dict__
+        f.update(shape=shape, pixel_pitch_um=pixel_pitch_um, fx=fx, fy=fy, cx=cx, cy=cy, dist_coeffs=dist_coeffs)
+        _derive(f)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a Camera is immutable: use camera.replace({name}=...) for a changed copy")
+
+    def __delattr__(self, name):
+        raise AttributeError("a Camera is immutable")
+
+    def _key(self) -> tuple:
+        d = None if self.dist_coeffs is None else tuple(self.dist_coeffs.tolist())
+        return (self.shape, self.fx, self.fy, self.cx, self.cy, self.pixel_pitch_um, d)
+
+    def __eq__(self, other):
+        if not isinstance(other, Camera):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+    @property
+    def k1(self) -> float:
+        """The radial distortion term (OpenCV k1, ``dist_coeffs[0]``; 0 without distortion), dimensionless."""
+        return self._k1
+
+    def replace(self, **changes) -> Camera:
+        """A copy of this camera with some parameters changed (a Camera itself never changes).
+
+        Parameters
+        ----------
+        **changes
+            Any of ``focal_length_px`` (a number sets fx = fy, or (fx, fy)),
+            ``principal_point`` (cx, cy) or ``cx`` / ``cy`` alone (px), ``k1``
+            (the radial term; the other distortion coefficients are kept),
+            ``dist_coeffs``, ``shape`` (H, W) and ``pixel_pitch_um``, checked
+            as by the constructor.
+
+        Returns
+        -------
+        Camera
+
+        Raises
+        ------
+        TypeError
+            An unknown keyword.
+        ParameterError, ShapeError
+            A value the constructor would refuse.
+
+        Examples
+        --------
+        >>> cam = Camera.from_fov(10.0, (480, 640)).replace(focal_length_px=3700.0, cx=320.5)
+        >>> (cam.fx, cam.fy, cam.cx, cam.cy)
+        (3700.0, 3700.0, 320.5, 239.5)
+        """
+        if not changes.keys() <= _REPLACEABLE:
+            unknown = sorted(set(changes) - _REPLACEABLE)
+            raise TypeError(f"Camera.replace() got unexpected keyword(s) {unknown}; it takes {sorted(_REPLACEABLE)}")
+        if "principal_point" in changes and ("cx" in changes or "cy" in changes):
+            raise ParameterError("give `principal_point` or `cx` / `cy`, not both")
+        new = object.__new__(Camera)
+        f = new.__dict__
+        f.update(self.__dict__)
+        for key, value in changes.items():
+            if key == "focal_length_px":
+                fx, fy = _focal_pair(value)
+                if not (fx > 0 and fy > 0 and math.isfinite(fx) and math.isfinite(fy)):
+                    check_positive("focal_length_px", [fx, fy])
+                f["fx"], f["fy"] = fx, fy
+            elif key in ("cx", "cy"):
+                f[key] = _finite_float(key, value)
+            elif key == "principal_point":
+                cx, cy = (float(v) for v in value)
+                check_finite("principal_point", [cx, cy])
+                f["cx"], f["cy"] = cx, cy
+            elif key == "shape":
+                f["shape"] = check_frame_shape("shape", value)
+            elif key == "pixel_pitch_um":
+                f["pixel_pitch_um"] = None if value is None else float(check_positive("pixel_pitch_um", value))
+        if "dist_coeffs" in changes:
+            f["dist_coeffs"] = _dist_coeffs(changes["dist_coeffs"])
+        if "k1" in changes:  # after dist_coeffs: k1 replaces their first element
+            k1 = _finite_float("k1", changes["k1"])
+            d = f["dist_coeffs"]
+            d = np.array([k1, 0.0, 0.0, 0.0]) if d is None else d.copy()
+            d[0] = k1
+            if k1 == 0.0 and not np.count_nonzero(d):
+                d = None
+            else:
+                d.flags.writeable = False
+            f["dist_coeffs"] = d
+        if "dist_coeffs" in changes or "k1" in changes:
+            _derive(f)
+        return new
 
     # -- constructors and description ------------------------------------
     @classmethod
@@ -162,13 +311,30 @@ class Camera:
         """(cx, cy) in pixels."""
         return (self.cx, self.cy)
 
-    def fov_deg(self, axis: str = "x") -> float:
+    def fov_deg(self, axis: str = "x", *, distortion: bool = False) -> float:
         """Field of view across the frame's outer pixel edges along `axis` ('x', 'y' or 'diag'), degrees.
 
-        For the pinhole part only (distortion ignored), centred at the principal point.
+        Parameters
+        ----------
+        axis : {'x', 'y', 'diag'}
+            Across the width, the height or corner to corner.
+        distortion : bool, optional
+            False (default): the pinhole part only (distortion ignored),
+            centred at the principal point. True: the true angle between the
+            rays of the two outer edges, distortion included, through the
+            principal point (pixels (-0.5, cy) and (W - 0.5, cy) for 'x',
+            (cx, -0.5) and (cx, H - 0.5) for 'y'; opposite corners for
+            'diag'). This is how tetra3 defines its field of view, and what
+            :class:`startrack.attitude.SolveResult` reports. Without
+            distortion coefficients the two agree.
         """
         check_choice("axis", axis, ("x", "y", "diag"))
         h, w = self.shape
+        if distortion:
+            edges = {"x": [[-0.5, self.cy], [w - 0.5, self.cy]], "y": [[self.cx, -0.5], [self.cx, h - 0.5]],
+                     "diag": [[-0.5, -0.5], [w - 0.5, h - 0.5]]}[axis]
+            v = self.pixels_to_vectors(np.array(edges))
+            return float(np.degrees(angular_separation(v[0], v[1])))
         if axis == "diag":
             xy = np.array([[-0.5, -0.5], [w - 0.5, h - 0.5]])
             v = np.column_stack([(xy[:, 0] - self.cx) / self.fx, (xy[:, 1] - self.cy) / self.fy, np.ones(2)])
@@ -179,6 +345,13 @@ class Camera:
         else:
             lo, hi, c, f = -0.5, h - 0.5, self.cy, self.fy
         return float(np.degrees(np.arctan((hi - c) / f) - np.arctan((lo - c) / f)))
+
+    def half_diagonal(self) -> float:
+        """Largest angle between the optical axis and a frame corner (outer pixel edges, with distortion), radians."""
+        h, w = self.shape
+        corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+        v = self.pixels_to_vectors(corners)
+        return float(np.max(np.arccos(np.clip(v[:, 2], -1, 1))))
 
     def plate_scale_arcsec(self) -> float:
         """Angular size of one pixel at the principal point, arcsec / px (206264.8 / fx)."""
@@ -216,13 +389,36 @@ class Camera:
         )
 
     # -- normalised image coordinates ---------------------------------------
-    def _normalised(self, xy):
-        """Undistorted normalised coordinates (X/Z, Y/Z), (n, 2), of pixel positions."""
-        xy = check_points("xy", xy, 2, what="(x, y) columns")
+    def _undistort(self, xy):
+        """Undistorted normalised coordinates u = X/Z, v = Y/Z (two (n,) arrays) of checked pixel positions (n, 2)."""
+        ud = (xy[:, 0] - self.cx) / self.fx
+        vd = (xy[:, 1] - self.cy) / self.fy
         if self.dist_coeffs is None or len(xy) == 0:
-            return np.column_stack([(xy[:, 0] - self.cx) / self.fx, (xy[:, 1] - self.cy) / self.fy])
-        import cv2
+            return ud, vd
+        if not self._radial:
+            uv = self._undistort_opencv(xy)
+            return uv[:, 0], uv[:, 1]
+        # k1 only: r_u (1 + k1 r_u^2) = r_d by Newton's method from r_u = r_d. The cubic is convex (k1 > 0) or
+        # concave (k1 < 0) in r_u > 0, so the iteration approaches the root from one side and stays on its branch.
+        k1 = self._k1
+        rd = np.hypot(ud, vd)
+        ru = rd.copy()
+        for _ in range(8):
+            g = ru * (1.0 + k1 * ru * ru) - rd
+            ru = ru - g / (1.0 + 3.0 * k1 * ru * ru)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(rd > 0, ru / rd, 1.0)
+            # not converged (|g| is the residual before the last, quadratically convergent, step): no root where a
+            # negative k1 folds the radius back (r_d beyond the cubic's maximum). OpenCV's iteration decides those rows.
+            bad = ~(np.abs(g) <= 1e-10 * (1.0 + rd))
+        u, v = ud * s, vd * s
+        if bad.any():
+            uv = self._undistort_opencv(xy[bad])
+            u[bad], v[bad] = uv[:, 0], uv[:, 1]
+        return u, v
 
+    def _undistort_opencv(self, xy):
+        """Undistorted normalised coordinates of pixel positions (n, 2) by ``cv2.undistortPoints``; NaN stays NaN."""
         out = np.full(xy.shape, np.nan)
         ok = np.all(np.isfinite(xy), axis=1)
         if ok.any():
@@ -234,12 +430,19 @@ class Camera:
             out[ok] = und.reshape(-1, 2)
         return out
 
-    def _from_normalised(self, uv):
-        uv = np.asarray(uv, dtype=float)
-        if self.dist_coeffs is None or len(uv) == 0:
-            return np.column_stack([self.cx + self.fx * uv[:, 0], self.cy + self.fy * uv[:, 1]])
-        import cv2
+    def _normalised(self, xy):
+        """Undistorted normalised coordinates (X/Z, Y/Z), (n, 2), of pixel positions."""
+        xy = check_points("xy", xy, 2, what="(x, y) columns")
+        return np.column_stack(self._undistort(xy))
 
+    def _distort(self, u, v):
+        """Pixel positions (n, 2) of undistorted normalised coordinates u = X/Z, v = Y/Z ((n,) arrays)."""
+        if self.dist_coeffs is None or len(u) == 0:
+            return np.column_stack([self.cx + self.fx * u, self.cy + self.fy * v])
+        if self._radial:
+            d = 1.0 + self._k1 * (u * u + v * v)
+            return np.column_stack([self.cx + self.fx * u * d, self.cy + self.fy * v * d])
+        uv = np.column_stack([u, v])
         out = np.full(uv.shape, np.nan)
         ok = np.all(np.isfinite(uv), axis=1)
         if ok.any():
@@ -251,9 +454,10 @@ class Camera:
     # -- pixels <-> vectors --------------------------------------------------
     def pixels_to_vectors(self, xy) -> np.ndarray:
         """Unit vectors (n, 3) in the camera frame of pixel positions `xy` (n, 2) = (x, y) px."""
-        uv = self._normalised(xy)
-        v = np.column_stack([uv, np.ones(len(uv))])
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
+        xy = check_points("xy", xy, 2, what="(x, y) columns")
+        u, v = self._undistort(xy)
+        vec = np.column_stack([u, v, np.ones(len(u))])
+        return vec / np.linalg.norm(vec, axis=1, keepdims=True)
 
     def vectors_to_pixels(self, v) -> np.ndarray:
         """Pixel positions (n, 2) = (x, y) of camera-frame vectors `v` (n, 3); NaN for z <= 0 (behind)."""
@@ -262,10 +466,8 @@ class Camera:
             v = v[None, :]
         if v.ndim != 2 or v.shape[1] != 3:
             raise ShapeError(f"`v` must have shape (n, 3), got {v.shape}")
-        front = v[:, 2] > 0
-        z = np.where(front, v[:, 2], np.nan)
-        uv = v[:, :2] / z[:, None]
-        return self._from_normalised(uv)
+        z = np.where(v[:, 2] > 0, v[:, 2], np.nan)
+        return self._distort(v[:, 0] / z, v[:, 1] / z)
 
     # -- pixels <-> angles ------------------------------------------------------
     def pixels_to_angles(self, xy) -> np.ndarray:
@@ -280,7 +482,8 @@ class Camera:
     def angles_to_pixels(self, phi) -> np.ndarray:
         """Pixel positions (n, 2) of angles (n, 2) = (phi_x, phi_y), radians, |phi| < pi/2."""
         phi = check_points("phi", phi, 2, what="(phi_x, phi_y) columns")
-        return self._from_normalised(np.tan(phi))
+        t = np.tan(phi)
+        return self._distort(t[:, 0], t[:, 1])
 
     def angle_between(self, xy1, xy2) -> np.ndarray:
         """Angle (n,), radians, between the rays of pixel positions `xy1` and `xy2` (each (n, 2))."""

@@ -194,16 +194,36 @@ class Detector:
             The ADU frame (steps 1-6 of the module docstring).
         """
         mu = self.mean_image_e(mean_signal_e)
-        return self._record(mu, np.random.default_rng(rng))
+        return self.record(mu, rng)
 
     def noise_frame(self, rng=None) -> np.ndarray:
         """A frame with no stars: background, dark, read noise, gain, offset, ADC."""
         mu = np.broadcast_to(self.mean_background_e(), self.shape).astype(float)
-        return self._record(mu, np.random.default_rng(rng))
+        return self.record(mu, rng)
 
-    def _record(self, mu, rng):
-        """Steps 2-6 on a valid mean-electron image `mu` (H, W) (used by the renderer without re-checks)."""
-        e = rng.poisson(mu).astype(float)
+    def record(self, mean_image_e, rng=None) -> np.ndarray:
+        """Record a frame from the full mean-electron image (steps 2-6 of the module docstring).
+
+        Unlike :meth:`expose`, the image already holds background and dark
+        (it is what :meth:`mean_image_e` returns) and is not checked again:
+        the renderer, which builds it valid by construction, calls this
+        directly.
+
+        Parameters
+        ----------
+        mean_image_e : ndarray of shape (H, W)
+            Mean electrons per pixel including background and dark; finite,
+            >= 0 and <= 1e15 (not checked).
+        rng : int, Generator or None
+            Random source; ``np.random.default_rng(rng)``.
+
+        Returns
+        -------
+        ndarray of shape (H, W), dtype :attr:`dtype`
+            The ADU frame.
+        """
+        rng = np.random.default_rng(rng)
+        e = rng.poisson(mean_image_e).astype(float)
         if np.isfinite(self.full_well_e):
             np.minimum(e, self.full_well_e, out=e)
         if self.read_noise_e > 0:

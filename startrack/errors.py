@@ -8,7 +8,10 @@ builtin of its own.
 
 from __future__ import annotations
 
-__all__ = ['StartrackError', 'ParameterError', 'ShapeError', 'CalibrationError', 'FrameError', 'CatalogError', 'StudyError', 'SolveError']
+__all__ = [
+    'StartrackError', 'ParameterError', 'ShapeError', 'CalibrationError', 'FrameError', 'CatalogError', 'StudyError',
+    'SolveError',
+]
 
 
 class StartrackError(Exception):

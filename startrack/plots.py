@@ -2,44 +2,49 @@
 
 Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot,
 no global state) with the Agg canvas, so they work headless; each function
-returns the figure and writes it when given a path. Other modules may append
-their own figure functions here.
+returns the figure and writes it when given a path.
 
 - :func:`overlay`: a frame with its detections, ROIs and flags.
 - :func:`error_vs_flux`: centroid error against true flux per estimator,
   with the Cramer-Rao bound.
+- :func:`save_phase_histograms`: sub-pixel phase histograms (blind LUTs).
+- :func:`new_figure`, :func:`save_figure`: the figure and the file every
+  figure of the package goes through.
 """
 
 from __future__ import annotations
 
-__all__ = ["overlay", "error_vs_flux", "save_figure"]
+__all__ = ["overlay", "error_vs_flux", "save_phase_histograms", "new_figure", "save_figure"]
 
-import io as _io
+import io
 from pathlib import Path
 
 import numpy as np
 
-from startrack.flags import Flag, describe
-from startrack.lut.core import phase_histogram, uniformity_chi2
+from startrack.acquire import global_background
+from startrack.flags import EXCLUDE_SCORING, Flag, describe
+from startrack.io import to_grey
+from startrack.lut import phase_histogram, uniformity_chi2
+from startrack.table import atomic_write_bytes
 
 
-def _figure(figsize):
+def new_figure(figsize, *, layout="constrained"):
+    """A :class:`matplotlib.figure.Figure` of `figsize` (inches) on the Agg canvas (no pyplot state).
+
+    `layout` is matplotlib's layout engine ("constrained", "tight" or None).
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize, layout="constrained")
+    fig = Figure(figsize=figsize, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
 
 def save_figure(fig, path, *, dpi: int = 110) -> Path:
     """Write `fig` to `path` (format from the suffix) through a temporary file and a rename."""
-    import io as _io
-
-    from startrack.table import atomic_write_bytes
-
     path = Path(path)
-    buf = _io.BytesIO()
+    buf = io.BytesIO()
     fmt = path.suffix.lstrip(".").lower() or "png"
     fig.savefig(buf, format=fmt, dpi=dpi)
     atomic_write_bytes(path, buf.getvalue())
@@ -48,12 +53,8 @@ def save_figure(fig, path, *, dpi: int = 110) -> Path:
 
 def _stretch(frame):
     """Display stretch: asinh of (frame - median) / robust sigma, clipped (a float32 copy)."""
-    from startrack.acquire.core import global_background
-
     f = np.asarray(frame)
     if f.ndim == 3:
-        from startrack.io.frames import to_grey
-
         f = to_grey(f)
     b = global_background(f)
     lvl = b.level if np.isfinite(b.level) else 0.0
@@ -110,7 +111,7 @@ def overlay(frame, stars, *, roi=None, truth=None, path=None, title=None, max_la
                                                                 and np.isfinite(stars["x"][0])) else None
     if figsize is None:
         figsize = (13.0, 7.0) if zoom is not None else (8.0, 8.0)
-    fig = _figure(figsize)
+    fig = new_figure(figsize)
     if zoom is not None:
         ax, axz = fig.subplots(1, 2, width_ratios=[1.6, 1.0])
     else:
@@ -199,11 +200,9 @@ def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title
     matplotlib.figure.Figure
         Points: |err_x| per star; lines: RMS of err_x per flux bin.
     """
-    from startrack.flags import EXCLUDE_SCORING
-
     if exclude_flags is None:
         exclude_flags = int(EXCLUDE_SCORING)
-    fig = _figure(figsize)
+    fig = new_figure(figsize)
     ax = fig.add_subplot()
     all_f = np.concatenate([np.asarray(t["truth_flux_e"], float) for t in results.values()] or [np.zeros(0)])
     all_f = all_f[np.isfinite(all_f) & (all_f > 0)]
@@ -238,19 +237,15 @@ def error_vs_flux(results: dict, *, crlb=None, path=None, n_bins: int = 8, title
     if path is not None:
         save_figure(fig, path, dpi=dpi)
     return fig
-def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | None = None):
+def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | None = None) -> Path:
     """Write a small PNG of phase histograms, one panel per entry of `panels` (label -> (n, 2) offsets).
 
     Each panel shows the pooled x and y sub-pixel offsets in [-1/2, 1/2]
     with the uniform expectation and the chi-square flatness statistic.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 2.6), sharey=True, squeeze=False)
+    fig = new_figure((3.0 * n, 2.6), layout="tight")
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)
     for ax, (label, off) in zip(axes[0], panels.items()):
         counts, edges = phase_histogram(off, bins)
         st = uniformity_chi2(off, bins)
@@ -262,12 +257,4 @@ def save_phase_histograms(path, panels: dict, *, bins: int = 20, title: str | No
     axes[0][0].set_ylabel("stars x 2 axes", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=8)
-    fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    plt.close(fig)
-    from startrack.table import atomic_write_bytes
-
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
-
+    return save_figure(fig, path, dpi=80)

@@ -1,8 +1,15 @@
-"""The registry of centroid estimators: names, factories, entry points.
+"""The registry of centroid estimators: names, factories, entry points, accepted settings.
 
 The built-in estimators register themselves when :mod:`startrack.centroid` is
 imported (which ``import startrack`` does); third parties add theirs with
 :func:`register_centroider` or the ``startrack.centroiders`` entry-point group.
+A registered object is either a factory (a class or function taking the
+estimator's settings as keywords and returning an estimator) or a plain
+estimator function whose first parameter is ``rois`` (it takes no settings).
+The estimator contract itself is described in :mod:`startrack.centroid.contract`.
+
+:func:`accepted_settings` and :func:`offer_settings` are the one place that
+decides which settings an estimator accepts.
 """
 
 from __future__ import annotations
@@ -52,20 +59,24 @@ def _load_entry_points():
     if _ENTRY_POINTS_LOADED:
         return
     _ENTRY_POINTS_LOADED = True
-    try:
-        eps = metadata.entry_points(group="startrack.centroiders")
-    except TypeError:  # pragma: no cover - Python < 3.10 API
-        eps = metadata.entry_points().get("startrack.centroiders", [])
-    for ep in eps:
+    for ep in metadata.entry_points(group="startrack.centroiders"):
         if ep.name not in CENTROIDERS:
             CENTROIDERS[ep.name] = ep.load()
 
 
+def _signature_parameters(f):
+    """The parameters of `f`'s signature, or None where it cannot be read (some builtins)."""
+    try:
+        return inspect.signature(f).parameters
+    except (TypeError, ValueError):
+        return None
+
+
 def _is_plain_function(f) -> bool:
-    """A registered plain estimator (function whose first parameter is `rois`)."""
+    """A registered plain estimator: a function whose first parameter is `rois` (it takes no settings)."""
     if not inspect.isfunction(f):
         return False
-    params = list(inspect.signature(f).parameters)
+    params = list(_signature_parameters(f) or ())
     return bool(params) and params[0] == "rois"
 
 
@@ -74,10 +85,8 @@ class _Checked:
 
     def __init__(self, func):
         self.func = func
-        try:
-            self._takes_mask = "mask" in inspect.signature(func).parameters
-        except (TypeError, ValueError):
-            self._takes_mask = True
+        params = _signature_parameters(func)
+        self._takes_mask = params is None or "mask" in params
 
     def __call__(self, rois, mask=None):
         rois_arr = np.asarray(rois)
@@ -157,12 +166,8 @@ def accepted_settings(name_or_factory):
         if name_or_factory not in CENTROIDERS:
             get_centroider(name_or_factory)  # raises, listing the known names
         factory = CENTROIDERS[name_or_factory]
-    try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        return frozenset(), False
-    names = list(params)
-    if names and names[0] == "rois":
+    params = _signature_parameters(factory)
+    if params is None or next(iter(params), None) == "rois":  # unreadable, or a plain estimator
         return frozenset(), False
     var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     keywords = [n for n, p in params.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]

@@ -133,3 +133,14 @@ def test_bad_inputs():
         det.expose(np.full((4, 4), np.nan))
     with pytest.raises(ParameterError, match="`mean_signal_e`"):
         det.expose(np.full((4, 4), 1e20))
+
+
+def test_record_is_expose_on_the_full_mean_image():
+    """Detector.record takes the mean image with background and dark; expose adds them and records."""
+    det = Detector((6, 7), read_noise_e=3.0, background_e=20.0, dark_current_e_s=2.0, exposure_s=0.5,
+                   gain_e_per_adu=2.0, offset_adu=10.0, bit_depth=12)
+    signal = np.arange(42, dtype=float).reshape(6, 7) * 10.0
+    a = det.expose(signal, rng=5)
+    b = det.record(det.mean_image_e(signal), rng=np.random.default_rng(5))
+    assert a.dtype == b.dtype == np.uint16 and np.array_equal(a, b)
+    assert np.array_equal(det.noise_frame(rng=6), det.record(det.mean_image_e(np.zeros((6, 7))), rng=6))

@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 
 from startrack.camera import Camera
 from startrack.centroid import cog, get_centroider
-from startrack.lut.core import find_lut
-from startrack.psf.models import PixelGaussian, pixel_integrated_gaussian
+from startrack.lut import find_lut
+from startrack.psf import PixelGaussian, pixel_integrated_gaussian
 from startrack.table import Table
 
 FAST = settings(max_examples=40, deadline=None)
@@ -24,7 +24,8 @@ def test_pixel_fractions_sum_to_one_on_a_wide_grid(x0, s):
     f = pixel_integrated_gaussian(xi, x0, s)
     assert np.all(f >= 0)
     assert abs(f.sum() - 1.0) < 1e-12
-    # no truncation on this grid: the first moment is x0 up to the sampling error of Eq. 17, |.| <= sum_n exp(-2 pi^2 n^2 s^2) / (pi n)
+    # no truncation on this grid: the first moment is x0 up to the sampling error of Eq. 17,
+    # |.| <= sum_n exp(-2 pi^2 n^2 s^2) / (pi n)
     n = np.arange(1, 200)
     bound = np.sum(np.exp(-2 * np.pi**2 * n**2 * s**2) / n) / np.pi
     assert abs(f @ xi - x0) <= bound + 1e-9

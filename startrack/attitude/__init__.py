@@ -1,23 +1,71 @@
-"""Star identification (lost in space, tracking), attitude (Wahba's problem) and camera fits."""
+"""Star identification (lost in space, tracking), attitude (Wahba's problem) and camera fits.
+
+Our own, self-contained solver: no external plate solver is needed. It turns
+centroids (x, y) in pixels into an attitude (RA, Dec, roll in the tetra3
+convention of :mod:`startrack.camera`), a refined focal length and one radial
+distortion term, with per-star residuals and a false-match probability.
+
+Modules
+-------
+:mod:`~startrack.attitude.estimation`
+    Wahba's problem (weighted SVD) and :func:`solve_attitude` with clipping.
+:mod:`~startrack.attitude.reference`
+    :class:`ReferenceStars`: the catalogue (BSC to V 6.5) at the frame epoch.
+:mod:`~startrack.attitude.starid`
+    The pair table and the triangle search on unit vectors.
+:mod:`~startrack.attitude.matching`
+    Prediction on the frame, :func:`match_stars`, :func:`false_match_probability`.
+:mod:`~startrack.attitude.camera_fit`
+    :func:`fit_camera` (one frame) and :func:`calibrate_camera` (several frames of one camera).
+:mod:`~startrack.attitude.result`
+    :class:`SolveResult` and :func:`predict_catalogue`.
+:mod:`~startrack.attitude.tracking`
+    :func:`track`: from an approximate attitude.
+:mod:`~startrack.attitude.identification`
+    :func:`identify`: lost in space.
+
+The camera is a :class:`startrack.camera.Camera` with square pixels and
+OpenCV's radial term k1 only (``dist_coeffs = (k1, 0, 0, 0)``), principal
+point at the frame centre unless calibrated; every ``lens=`` argument and
+attribute (``SolveResult.lens``, ``CameraCalibration.lens``) is such a Camera.
+
+The field of view reported is the true angle across the frame width through
+the principal point (outer pixel edges), distortion included
+(``Camera.fov_deg(distortion=True)``): this is how tetra3 defines its FOV
+(its distortion model leaves the horizontal edge fixed).
+
+Joint camera calibration (:func:`calibrate_camera`) fits one focal length,
+one k1 and (optionally) a free principal point to several frames; its
+``lens`` can be given back to :func:`startrack.pipeline.solve_frame`,
+:func:`identify` or :func:`track` (``lens=``): identification through the
+calibrated camera, then only the attitude is fitted. With a principal point
+off the frame centre, RA/Dec/roll are those of the optical axis through it.
+
+Not modelled: annual aberration (up to 20 arcsec, nearly a common shift plus
+a 1e-4 scale change, absorbed by the attitude and the focal length),
+refraction (the tetra3 frames were taken from the ground at 40-60 deg
+altitude: a few arcsec of differential refraction, partly absorbed by the
+focal length), parallax.
+
+References
+----------
+Wahba, G., "A Least Squares Estimate of Satellite Attitude", SIAM Review 7 (3), 409, 1965.
+Markley, F. L., "Attitude Determination using Vector Observations and the
+Singular Value Decomposition", J. Astronaut. Sci. 36 (3), 245-258, 1988.
+Mortari, D. et al., "The Pyramid Star Identification Technique", Navigation 51 (3), 2004.
+"""
 
 from __future__ import annotations
 
-from .core import (
-    CameraCalibration,
-    Lens,
-    ReferenceStars,
-    SolveResult,
-    calibrate_camera,
-    false_match_probability,
-    fit_camera,
-    identify,
-    match_stars,
-    predict_catalogue,
-    reference_stars,
-    solve_attitude,
-    track,
-    wahba,
-)
-from .starid import PairTable, pair_table, triangle_candidates
+from startrack.attitude.camera_fit import CameraCalibration, calibrate_camera, fit_camera
+from startrack.attitude.estimation import solve_attitude, wahba
+from startrack.attitude.identification import identify
+from startrack.attitude.matching import false_match_probability, match_stars
+from startrack.attitude.reference import ReferenceStars, reference_stars
+from startrack.attitude.result import SolveResult, predict_catalogue
+from startrack.attitude.starid import PairTable, pair_table, triangle_candidates
+from startrack.attitude.tracking import track
 
-__all__ = ['PairTable', 'pair_table', 'triangle_candidates', 'wahba', 'solve_attitude', 'ReferenceStars', 'reference_stars', 'Lens', 'SolveResult', 'identify', 'track', 'fit_camera', 'calibrate_camera', 'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability']
+__all__ = ['PairTable', 'pair_table', 'triangle_candidates', 'wahba', 'solve_attitude', 'ReferenceStars',
+           'reference_stars', 'SolveResult', 'identify', 'track', 'fit_camera', 'calibrate_camera',
+           'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability']

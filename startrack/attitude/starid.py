@@ -1,8 +1,8 @@
-"""Star-pattern search on unit vectors: the pair table and triangle candidates (private).
+"""Star-pattern search on unit vectors: the pair table and triangle candidates.
 
-Used by :mod:`startrack.attitude` (lost-in-space identification). Everything
-here works on unit vectors and angles, so it knows nothing of pixels or
-cameras.
+Used by :func:`startrack.attitude.identify` (lost-in-space identification).
+Everything here works on unit vectors and angles, so it knows nothing of
+pixels or cameras.
 
 Pair table
 ----------
@@ -20,13 +20,14 @@ For three detections i, j, k with measured separations t_ij, t_ik, t_jk, the
 catalogue triples (a, b, c) with every side inside its window are found by a
 vectorised join: directed pairs (a, b) from the t_ij window joined on a with
 directed pairs (a, c) from the t_ik window (a counting sort on a), then the
-angle (b, c) is computed and kept if it lies in the t_jk window. The survivors must agree with one common scale factor (the
-field of view may be off by up to `scale_tolerance`, which stretches every
-angle alike, but the shape of the triangle must match to the centroid
-tolerance) and with the handedness of the detected triangle (the sky is
-seen, not mirrored). This is the triangle step of Mortari's pyramid
-algorithm; the confirming fourth star of the pyramid is replaced by a check
-against every catalogue star in the field (see :mod:`startrack.attitude`).
+angle (b, c) is computed and kept if it lies in the t_jk window. The
+survivors must agree with one common scale factor (the field of view may be
+off by up to `scale_tolerance`, which stretches every angle alike, but the
+shape of the triangle must match to the centroid tolerance) and with the
+handedness of the detected triangle (the sky is seen, not mirrored). This is
+the triangle step of Mortari's pyramid algorithm; the confirming fourth star
+of the pyramid is replaced by a check against every catalogue star in the
+field (see :mod:`startrack.attitude.identification`).
 
 References
 ----------
@@ -41,7 +42,7 @@ import hashlib
 import numpy as np
 from scipy.spatial import cKDTree
 
-from startrack.sky.catalog import angular_separation
+from startrack.sky import angular_separation
 
 __all__ = ["PairTable", "pair_table", "triangle_candidates"]
 

@@ -1,6 +1,12 @@
-"""Validation of ROI batches and masks, shared by every estimator (private)."""
+"""What every estimator shares: ROI-batch and mask validation, pixel coordinates, the estimator base class, chunking.
+
+A private module of :mod:`startrack.centroid`; its names are used by the
+estimator modules beside it.
+"""
 
 from __future__ import annotations
+
+__all__ = ["as_roi_batch", "prepare", "pixel_coords", "EstimatorBase", "CHUNK", "run_chunked"]
 
 import numpy as np
 
@@ -8,7 +14,7 @@ from startrack.errors import ShapeError
 from startrack.flags import Flag
 
 
-def as_roi_batch(rois, *, name: str = "rois", min_size: int = 3) -> np.ndarray:
+def as_roi_batch(rois) -> np.ndarray:
     """Return `rois` as a float (n, k, k) array, checking the contract.
 
     float32 stays float32; other dtypes become float64. The input is never
@@ -18,16 +24,16 @@ def as_roi_batch(rois, *, name: str = "rois", min_size: int = 3) -> np.ndarray:
     if arr.dtype != np.float32:
         arr = arr.astype(np.float64, copy=False)
     if arr.ndim != 3:
-        raise ShapeError(f"`{name}` must be a 3-D array of shape (n, k, k), got {arr.ndim}-D shape {arr.shape}")
+        raise ShapeError(f"`rois` must be a 3-D array of shape (n, k, k), got {arr.ndim}-D shape {arr.shape}")
     n, h, w = arr.shape
     if h != w:
-        raise ShapeError(f"`{name}` must hold square ROIs (n, k, k), got shape {arr.shape}")
-    if h % 2 == 0 or h < min_size:
-        raise ShapeError(f"`{name}` ROI size k must be odd and >= {min_size}, got k={h} (shape {arr.shape})")
+        raise ShapeError(f"`rois` must hold square ROIs (n, k, k), got shape {arr.shape}")
+    if h % 2 == 0 or h < 3:
+        raise ShapeError(f"`rois` ROI size k must be odd and >= 3, got k={h} (shape {arr.shape})")
     return arr
 
 
-def prepare(rois, mask=None, *, min_size: int = 3):
+def prepare(rois, mask=None):
     """Validate a batch and combine NaN/inf pixels with the user mask.
 
     Returns
@@ -40,7 +46,7 @@ def prepare(rois, mask=None, *, min_size: int = 3):
         MASKED where some pixels were masked, ALL_MASKED where all were or
         where the ROI is all zero.
     """
-    data = as_roi_batch(rois, min_size=min_size)
+    data = as_roi_batch(rois)
     bad = ~np.isfinite(data)
     if mask is not None:
         m = np.asarray(mask)
@@ -89,7 +95,7 @@ class EstimatorBase:
 CHUNK = 8192
 
 
-def run_chunked(fn, rois, mask, chunk=None):
+def run_chunked(fn, rois, mask):
     """Call ``fn(rois_part, mask_part)`` on consecutive row chunks and join the results.
 
     `fn` returns a tuple of arrays or a dict of arrays, each with the rows as
@@ -100,7 +106,7 @@ def run_chunked(fn, rois, mask, chunk=None):
     if mask is not None and np.shape(mask) != arr.shape:
         raise ShapeError(f"`mask` must have the shape of `rois` {arr.shape}, got {np.shape(mask)}")
     n = arr.shape[0]
-    chunk = CHUNK if chunk is None else int(chunk)
+    chunk = CHUNK  # read at call time
     if n <= chunk:
         return fn(arr, mask)
     m = None if mask is None else np.asarray(mask)

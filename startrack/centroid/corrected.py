@@ -8,11 +8,14 @@ import logging
 
 import numpy as np
 
+from startrack import theory
 from startrack._validate import check_odd_roi, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, as_roi_batch
-from startrack.centroid.cog import cog_with_flags
+from startrack.centroid.centre_of_gravity import cog_with_flags
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
+from startrack.lut import Lut, find_lut
+from startrack.psf import PixelGaussian
 
 _log = logging.getLogger(__name__)
 
@@ -29,8 +32,6 @@ def min_lut_sigma() -> float:
     """
     v = _MIN_SIGMA.get(3)
     if v is None:
-        from startrack import theory
-
         v = _MIN_SIGMA[3] = float(theory.min_monotonic_sigma(3))
     return v
 
@@ -38,10 +39,11 @@ def min_lut_sigma() -> float:
 def check_lut_invertible(sigma_psf: float, roi: int):
     """Raise ParameterError for a sigma_psf the full correction refuses.
 
-    The criterion is the paper's (Sec. 2.3, NOTES.md): the total systematic
-    error delta_tot(x0) of the CoG (theory.systematic_error, Eq. 24) must be
-    strictly monotonic on [-1/2, 1/2], which for the paper's 3x3 ROI holds for
-    sigma_psf >= about 0.4233 (:func:`min_lut_sigma`). That threshold is
+    The criterion is the paper's (Sec. 2.3; ``docs/paper_notes.md``,
+    "Conventions" and "Findings"): the total systematic error delta_tot(x0)
+    of the CoG (theory.systematic_error, Eq. 24) must be strictly monotonic
+    on [-1/2, 1/2], which for the paper's 3x3 ROI holds for sigma_psf >=
+    about 0.4233 (:func:`min_lut_sigma`). That threshold is
     applied to every ROI size. For 5x5 and 7x7 ROIs delta_tot itself keeps a
     small oscillation up to sigma_psf ~ 0.58 and ~ 0.70
     (theory.min_monotonic_sigma), but f_lu = x0 + delta_tot stays strictly
@@ -58,64 +60,11 @@ def check_lut_invertible(sigma_psf: float, roi: int):
             "use sigma_psf >= about 0.425 px or another estimator"
         )
     if roi != 3:
-        from startrack import theory
-
         x0 = np.linspace(-0.5, 0.5, 1001)
         d = np.diff(np.asarray(theory.systematic_error(x0, sigma_psf, roi), dtype=float))
         if not np.all(d < 0):
             _log.info("cog_lut: delta_tot is not strictly monotonic for sigma_psf=%g, roi=%d; f_lu is still invertible",
                       sigma_psf, roi)
-
-
-class _FastInverse:
-    """Exactly the inverse of :meth:`startrack.calibration.Lut.invert`, faster.
-
-    The same piecewise-linear function (linear interpolation between table
-    nodes, linear extrapolation with the end segments, no clipping), but the
-    segment of each value is found by index arithmetic on buckets no wider
-    than the smallest node spacing (each holds at most one node, so one
-    comparison finishes the search) instead of a binary search. Results agree
-    with ``Lut.invert`` to rounding (tested).
-    """
-
-    def __init__(self, true, measured, max_buckets=200_000):
-        t = np.asarray(true, dtype=np.float64)
-        m = np.asarray(measured, dtype=np.float64)
-        self.ok = False
-        dm = np.diff(m)
-        if m.size < 2 or not np.all(dm > 0):
-            return
-        h = float(dm.min())
-        nb = int(np.floor((m[-1] - m[0]) / h)) + 1
-        if nb > max_buckets:
-            return
-        self.nseg = m.size - 1
-        self.slope = np.diff(t) / dm
-        self.icpt = t[:-1] - m[:-1] * self.slope
-        self.m = m
-        self.m0 = float(m[0])
-        self.invh = 1.0 / h
-        self.nb = nb
-        starts = self.m0 + np.arange(nb) * h
-        self.bstart = np.clip(np.searchsorted(m, starts, side="right") - 1, 0, self.nseg - 1)
-        self.ok = True
-
-    def __call__(self, z, flag=False):
-        """Inverse at `z` (any shape); with `flag`, also a per-row bool: some axis outside the table."""
-        z = np.asarray(z, dtype=np.float64)
-        u = (z - self.m0) * self.invh
-        if flag:
-            with np.errstate(invalid="ignore"):
-                ext = ((u < 0) | (z > self.m[-1])).any(axis=-1)
-        np.clip(u, 0, self.nb - 1, out=u)
-        with np.errstate(invalid="ignore"):
-            b = u.astype(np.intp)  # NaN rows: any index (mode="clip"); their result stays NaN
-        j = self.bstart.take(b, mode="clip")
-        j += (z >= self.m.take(j + 1, mode="clip")) & (j < self.nseg - 1)
-        out = self.slope.take(j)
-        out *= z
-        out += self.icpt.take(j)
-        return (out, ext) if flag else out
 
 
 def _batch_k(rois) -> int:
@@ -134,13 +83,13 @@ class CogLut(EstimatorBase):
     f_lu(x0) = x0 + delta_tot(x0) (Eq. 27, with delta_tot of Eq. 24). The table
     covers x0 in [-k/2, k/2]; the inverse is a linear interpolation with
     linear extrapolation beyond the table and no clipping
-    (``shared/paper/NOTES.md``).
+    (``docs/paper_notes.md``, "Conventions"), by :meth:`startrack.lut.Lut.invert`.
 
     Parameters
     ----------
     sigma_psf : float or (float, float), optional
         PSF radius sigma_g in pixels (> 0) of the model LUT
-        (``startrack.calibration.find_lut("cog", PixelGaussian(sigma_psf), roi)``).
+        (``startrack.lut.find_lut("cog", PixelGaussian(sigma_psf), roi)``).
         A pair (sigma_x, sigma_y) for an elliptical, axis-aligned PSF: one
         model LUT per axis (the CoG of a separable spot is separable, so the x
         CoG is corrected with the table of sigma_x and the y CoG with that of
@@ -152,7 +101,7 @@ class CogLut(EstimatorBase):
     lut : object, optional
         Any table with ``apply(offsets (n, 2)) -> (n, 2)`` (and optionally
         ``check_compatible(estimator, roi)``, ``valid_range``), e.g. a measured
-        or blind :class:`startrack.calibration.Lut`, used instead of the model one.
+        or blind :class:`startrack.lut.Lut`, used instead of the model one.
 
     Raises
     ------
@@ -187,7 +136,6 @@ class CogLut(EstimatorBase):
         if lut is None and sigma_psf is None:
             raise ParameterError("`sigma_psf` is required (or pass a `lut`), got None")
         if sigma_psf is not None:
-
             sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         if lut is not None:
             if not callable(getattr(lut, "apply", None)):
@@ -206,7 +154,6 @@ class CogLut(EstimatorBase):
         self.roi = roi
         self._lut = lut
         self._luts = {}
-        self._fast = {}
         self._settings = {"sigma_psf": sigma_psf, "roi": roi}
         if lut is not None:
             self._settings["lut"] = lut
@@ -221,9 +168,6 @@ class CogLut(EstimatorBase):
             return self._lut
         lut = self._luts.get(k)
         if lut is None:
-            from startrack.lut.core import find_lut
-            from startrack.psf.models import PixelGaussian
-
             if isinstance(self.sigma_psf, tuple):
                 for s in self.sigma_psf:
                     check_lut_invertible(s, k)
@@ -233,20 +177,6 @@ class CogLut(EstimatorBase):
                 lut = find_lut("cog", PixelGaussian(self.sigma_psf), k)
             self._luts[k] = lut
         return lut
-
-    def _inverse_for(self, lut):
-        """A fast exact inverse for calibration.Lut tables (else None: use ``lut.apply``)."""
-        from startrack.lut.core import Lut
-
-        if not isinstance(lut, Lut):
-            return None
-        key = id(lut)
-        fast = self._fast.get(key)
-        if fast is None:
-            fast = _FastInverse(lut.true, lut.measured)
-            self._fast[key] = fast if fast.ok else False
-            fast = self._fast[key]
-        return fast or None
 
     def with_flags(self, rois, mask=None):
         """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""
@@ -259,18 +189,14 @@ class CogLut(EstimatorBase):
             out = np.empty(xy.shape, dtype=np.float64)
             ext = np.zeros(xy.shape[0], dtype=bool)
             for a, t in enumerate(lut):
-                z = np.ascontiguousarray(xy[:, a], dtype=np.float64)
-                fast = self._inverse_for(t)
-                out[:, a] = fast(z) if fast is not None else t.invert(z)
-                lo, hi = t.valid_range
-                with np.errstate(invalid="ignore"):
-                    ext |= (z < lo) | (z > hi)
+                z = xy[:, a]
+                out[:, a] = t.invert(z)
+                ext |= t.extrapolated(z)
             flags[ext] |= int(Flag.LUT_EXTRAPOLATED)
             return out.astype(xy.dtype, copy=False), flags
-        fast = self._inverse_for(lut)
-        if fast is not None:
-            out, ext = fast(xy, flag=True)
-            flags[ext] |= int(Flag.LUT_EXTRAPOLATED)
+        if isinstance(lut, Lut):
+            out = lut.invert(xy)
+            flags[lut.extrapolated(xy)] |= int(Flag.LUT_EXTRAPOLATED)
             return out.astype(xy.dtype, copy=False), flags
         out = np.asarray(lut.apply(xy))
         if out.shape != xy.shape:
@@ -326,8 +252,6 @@ class CogLinear(EstimatorBase):
         _check_roi_matches(self.roi, k, "`cog_linear`")
         g = self._gain.get(k)
         if g is None:
-            from startrack import theory
-
             fcut = float(theory.f_cut(self.sigma_psf, k, second_order=True))
             if not (1.0 + fcut > 0):
                 raise ParameterError(

@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-__all__ = ["IWCog"]
+__all__ = ["IwCog"]
 
 import numpy as np
 
-from startrack._validate import check_choice, check_positive
+from startrack._validate import check_choice, check_count, check_positive
 from startrack.centroid._batch import EstimatorBase, pixel_coords, prepare, run_chunked
-from startrack.centroid.cog import _weighted_cog
+from startrack.centroid.centre_of_gravity import weighted_cog
 from startrack.errors import ParameterError
 from startrack.flags import Flag
-from startrack.psf.models import gaussian_profiles
+from startrack.psf import gaussian_profiles
 
 
-class IWCog(EstimatorBase):
+class IwCog(EstimatorBase):
     """Iteratively weighted CoG (IWCoG).
 
     The ROI is multiplied by a weight centred on the current estimate and its
@@ -64,7 +64,7 @@ class IWCog(EstimatorBase):
     Examples
     --------
     >>> from startrack.psf import PixelGaussian
-    >>> est = IWCog(sigma_psf=0.8)
+    >>> est = IwCog(sigma_psf=0.8)
     >>> xy = est(1e4 * PixelGaussian(0.8).stamp([0.2], [-0.1], 7))
     >>> xy.shape, bool(abs(xy[0, 0] - 0.2) < 0.01)
     ((1, 2), True)
@@ -83,12 +83,10 @@ class IWCog(EstimatorBase):
             check_positive("sigma_psf", sigma_psf)
         check_choice("weight", weight, ("pixel", "gauss"))
         check_positive("tol", tol)
-        if int(max_iter) != max_iter or max_iter < 1:
-            raise ParameterError(f"`max_iter` must be an integer >= 1, got {max_iter!r}")
         self.sigma_w = float(sigma_w)
         self.weight = weight
         self.tol = float(tol)
-        self.max_iter = int(max_iter)
+        self.max_iter = check_count("max_iter", max_iter)
         if not isinstance(accelerate, (bool, np.bool_)):
             raise ParameterError(f"`accelerate` must be True or False, got {accelerate!r}")
         self.accelerate = bool(accelerate)
@@ -121,7 +119,7 @@ class IWCog(EstimatorBase):
 
     def _with_flags(self, rois, mask):
         data, good, flags = prepare(rois, mask)
-        xy0, flags = _weighted_cog(data, flags)
+        xy0, flags = weighted_cog(data, flags)
         n, k, _ = data.shape
         dtype = data.dtype
         xy = xy0.astype(np.float64)

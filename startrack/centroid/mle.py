@@ -27,15 +27,17 @@ Why this one rather than a Gaussian with variance mu + s^2:
   covariance equals its inverse: it is efficient against that bound. (The
   Gaussian approximation adds a spurious information term (dmu)^2 / 2v^2 from
   the variance's dependence on mu, which the real data do not carry.)
-  ``shared/paper/NOTES.md``: at s = 10 e- the exact Poisson-Gaussian bound
-  differs by under 0.5%.
+  At s = 10 e- the exact Poisson-Gaussian bound differs by under 0.5%
+  (``docs/paper_notes.md``, "The Cramer-Rao lower bound").
 
 Solver
 ------
 Fisher scoring (Newton with the expected Hessian, which is always positive
 definite, with a tiny Levenberg-Marquardt damping) over the whole batch at
 once, from the CoG; the separable model makes every derivative an outer
-product of 1-D profiles (see ``fit.separable_fit``).
+product of 1-D profiles (the solver and the model are shared with ``lsq``,
+in :mod:`startrack.centroid._model`). The per-star bound is the Fisher matrix
+of :func:`startrack.theory.fisher_matrix` at the estimate.
 """
 
 from __future__ import annotations
@@ -44,15 +46,10 @@ __all__ = ["Mle"]
 
 import numpy as np
 
-from startrack._validate import check_count, check_nonnegative, check_positive, check_sigma_psf
+from startrack._validate import check_count, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
-from startrack.centroid.fit import (
-    _background_setting,
-    _finish_fit,
-    _start,
-    fisher_matrix,
-    separable_fit,
-)
+from startrack.centroid._model import background_setting, finish_fit, fit_start, model_fisher_matrix, separable_fit
+from startrack.errors import ParameterError, ShapeError
 
 
 class Mle(EstimatorBase):
@@ -114,7 +111,7 @@ class Mle(EstimatorBase):
         check_positive("tol", tol)
         self.sigma_psf = sigma_psf
         self.read_noise_e = float(read_noise_e)
-        self.background = _background_setting(background)
+        self.background = background_setting(background)
         self.tol = float(tol)
         self.max_iter = check_count("max_iter", max_iter)
         self._settings = {
@@ -139,14 +136,14 @@ class Mle(EstimatorBase):
     def _fit(self, rois, mask, return_crlb):
         data, good, flags = prepare(rois, mask)
         n, k, _ = data.shape
-        xy0, flags, F0, b0 = _start(data, flags, self.background)
+        xy0, flags, F0, b0 = fit_start(data, flags, self.background)
         gmask = None if good.all() else good
         free_b = self.background == "free"
         res = separable_fit(
             data, gmask, xy0[:, 0], xy0[:, 1], F0, np.full(n, b0), sigma=self.sigma_psf,
             read_noise_e=self.read_noise_e, free_b=free_b, max_iter=self.max_iter, tol=self.tol,
         )
-        xy, flags, nan = _finish_fit(res, flags, k, data.dtype)
+        xy, flags, nan = finish_fit(res, flags, k, data.dtype)
         out = {
             "xy": xy,
             "flux": np.where(nan, np.nan, res["F"]),
@@ -158,7 +155,7 @@ class Mle(EstimatorBase):
             crlb = np.full((n, 2), np.nan)
             ok = ~nan
             if ok.any():
-                J = fisher_matrix(
+                J = model_fisher_matrix(
                     res["x"][ok], res["y"][ok], res["F"][ok], res["b"][ok], k, sigma=self.sigma_psf,
                     read_noise_e=self.read_noise_e, free_b=free_b, good=None if gmask is None else gmask[ok],
                 )
@@ -171,6 +168,53 @@ class Mle(EstimatorBase):
     def crlb(self, rois, mask=None):
         """Per-star CRLB on the standard deviation of (x, y), px, shape (n, 2); see :meth:`fit`."""
         return self.fit(rois, mask)["crlb"]
+
+    def fisher_information(self, xy, flux, background=None, *, roi, mask=None):
+        """Fisher matrix of this estimator's parameters at given values, per star (Winick 1986).
+
+        The information :meth:`fit` inverts for its ``crlb``, at any
+        parameters: the model mean and its derivatives over the ROI's pixels,
+        passed to :func:`startrack.theory.fisher_matrix`.
+
+        Parameters
+        ----------
+        xy : array_like (n, 2)
+            Centre offsets (x, y) from the ROI centre pixel, px.
+        flux : array_like (n,)
+            Flux F, e-.
+        background : float or array_like (n,), optional
+            Background b, e-/pixel. Default: the fixed `background` setting
+            (required when the setting is "free").
+        roi : int
+            ROI size k (odd), px.
+        mask : ndarray of bool (n, k, k), optional
+            True where a pixel is left out.
+
+        Returns
+        -------
+        ndarray (n, m, m)
+            Parameters (x, y, F, b) (m = 4) with a free background, (x, y, F)
+            (m = 3) with a fixed one; units 1 / (px, e-, e-/pixel)^2. The CRLB
+            on x is ``sqrt(inv(J)[:, 0, 0])`` px.
+        """
+        k = check_odd_roi("roi", roi, minimum=3)
+        xy = np.asarray(xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ShapeError(f"`xy` must have shape (n, 2), got {xy.shape}")
+        if background is None:
+            if self.background == "free":
+                raise ParameterError("`background` is required with background='free'")
+            background = self.background
+        good = None
+        if mask is not None:
+            m = np.asarray(mask, dtype=bool)
+            if m.shape != (xy.shape[0], k, k):
+                raise ShapeError(f"`mask` must have shape {(xy.shape[0], k, k)}, got {m.shape}")
+            good = ~m
+        return model_fisher_matrix(
+            xy[:, 0], xy[:, 1], flux, background, k, sigma=self.sigma_psf, read_noise_e=self.read_noise_e,
+            free_b=self.background == "free", good=good,
+        )
 
     def with_flags(self, rois, mask=None):
         """Estimate and flag bits: ``(xy (n, 2), flags (n,))``; see the class docstring."""

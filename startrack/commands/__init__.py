@@ -1,1 +1,3 @@
-"""CLI commands, one module each; see startrack.cli."""
+"""The CLI commands, one module each (``register(subparsers)``), and their shared options; see :mod:`startrack.cli`."""
+
+__all__: list = []

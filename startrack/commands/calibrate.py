@@ -10,20 +10,40 @@ Subcommands::
 
 ``--out NAME`` writes ``NAME.npz`` and ``NAME.json``; ``startrack process
 FRAME --lut NAME`` uses the LUT. No science here: everything comes from
-:mod:`startrack.calibration`.
+:mod:`startrack.lut` and :mod:`startrack.pipeline` (LUTs from frames).
 """
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
+
+from startrack.commands.options import (
+    SigmaPsfOption,
+    add_estimator,
+    add_json_flag,
+    add_out,
+    add_roi,
+    add_seed,
+    add_subcommands,
+)
+from startrack.errors import CalibrationError, ParameterError
+from startrack.lut import load_lut, load_lut_family, model_lut, shipped_luts
+from startrack.pipeline import blind_lut_from_frames, measured_lut_from_frames
+from startrack.plots import save_phase_histograms
+from startrack.psf import PixelGaussian
+
 __all__ = ["register"]
+
+#: LUTs from frames: a PSF radius, px, or 'auto' (fit on the frames)
+SIGMA_PSF_FRAMES = SigmaPsfOption(auto=True)
+#: model LUTs and LUT families: a PSF radius, px
+SIGMA_PSF = SigmaPsfOption()
 
 
 def _settings(pairs):
     """``key=value`` strings -> dict (values parsed as JSON when they can be, else kept as strings)."""
-    from startrack.errors import ParameterError
-
     out = {}
     for p in pairs or []:
         if "=" not in p:
@@ -38,17 +58,17 @@ def _settings(pairs):
 
 def _add_frame_options(p):
     p.add_argument("frames", nargs="+", metavar="FRAME", help="frame files (PNG, TIFF, FITS)")
-    p.add_argument("--estimator", default="cog", help="raw estimator the LUT corrects (default cog)")
-    p.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size (odd, default 3)")
-    p.add_argument("--sigma-psf", default=None, metavar="S", help="PSF radius in px, or 'auto' (for detection/flux)")
+    add_estimator(p, default="cog", help="raw estimator the LUT corrects (default cog)")
+    add_roi(p, default=3, help="ROI size (odd, default 3)")
+    SIGMA_PSF_FRAMES.add(p, help="PSF radius in px, or 'auto' (for detection/flux)")
     p.add_argument("--threshold", type=float, default=5.0, help="detection threshold in noise units (default 5)")
     p.add_argument("--background", choices=["global", "local"], default="global")
     p.add_argument("--gain", type=float, default=1.0, metavar="E_PER_ADU", help="electrons per ADU (default 1)")
 
 
 def _add_out(p):
-    p.add_argument("--out", required=True, metavar="NAME", help="output LUT: writes NAME.npz and NAME.json")
-    p.add_argument("--json", action="store_true", help="print the LUT summary as JSON")
+    add_out(p, required=True, metavar="NAME", help="output LUT: writes NAME.npz and NAME.json")
+    add_json_flag(p, help="print the LUT summary as JSON")
 
 
 def register(subparsers) -> None:
@@ -58,16 +78,16 @@ def register(subparsers) -> None:
         help="make calibration LUTs (model, measured with truth, blind)",
         description="Make a lookup table that removes a centroid estimator's systematic error (paper Eq. 27-28).",
     )
-    sub = p.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND")
-    p.set_defaults(func=lambda args: _no_sub(p))
+    sub = add_subcommands(p, "calibrate_command")
 
     m = sub.add_parser("model", help="LUT from noise-free model ROIs")
-    m.add_argument("--estimator", default="cog", help="registered estimator (default cog)")
-    m.add_argument("--sigma-psf", type=float, required=True, metavar="S", help="Gaussian PSF radius in px")
-    m.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size (odd, default 3)")
+    add_estimator(m, default="cog", help="registered estimator (default cog)")
+    SIGMA_PSF.add(m, required=True, help="Gaussian PSF radius in px")
+    add_roi(m, default=3, help="ROI size (odd, default 3)")
     m.add_argument("--nodes", type=int, default=2001, help="table nodes over [-K/2, K/2] (default 2001)")
     m.add_argument("--flux-e", type=float, default=1.0, help="star flux in e- (matters for thresholded estimators)")
-    m.add_argument("--y-phases", type=int, default=1, help="average over this many y0 phases (non-separable estimators)")
+    m.add_argument("--y-phases", type=int, default=1,
+                   help="average over this many y0 phases (non-separable estimators)")
     m.add_argument("--half-range", type=float, default=None, help="table over [-H, H] px (default K/2)")
     m.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="estimator settings, e.g. threshold=30")
     _add_out(m)
@@ -86,7 +106,7 @@ def register(subparsers) -> None:
     b.add_argument("--nodes", type=int, default=None, help="table nodes (default: one per 20 samples, 11-101)")
     b.add_argument("--asymmetric", action="store_true", help="do not assume a PSF symmetric in x -> -x")
     b.add_argument("--min-snr", type=float, default=None, help="use only stars with SNR (Eq. 29) >= this")
-    b.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    add_seed(b, default=0, help="seed of the bootstrap (default 0)")
     b.add_argument("--noise-px", type=float, default=None,
                    help="per-axis RMS noise of the raw estimator (px): partly undo the noise broadening")
     b.add_argument("--histogram", default=None, metavar="PNG", help="write phase histograms before/after")
@@ -96,18 +116,13 @@ def register(subparsers) -> None:
 
     s = sub.add_parser("show", help="print a LUT's metadata")
     s.add_argument("lut", metavar="NAME_OR_PATH")
-    s.add_argument("--sigma-psf", type=float, default=None, help="member of a LUT family (shipped cog_roi3 ...)")
-    s.add_argument("--json", action="store_true")
+    SIGMA_PSF.add(s, help="member of a LUT family (shipped cog_roi3 ...)")
+    add_json_flag(s, help="print the LUT metadata as JSON")
     s.set_defaults(func=_cmd_show)
 
     ls = sub.add_parser("list", help="list the shipped LUTs")
-    ls.add_argument("--json", action="store_true")
+    add_json_flag(ls, help="print the list as JSON")
     ls.set_defaults(func=_cmd_list)
-
-
-def _no_sub(parser) -> int:
-    parser.print_help()
-    return 2
 
 
 def _summary(lut, paths=None) -> dict:
@@ -146,23 +161,14 @@ def _print(d: dict, as_json: bool):
             print(f"{k}: {v}")
 
 
-def _sigma(value):
-    if value is None or value == "auto":
-        return value
-    return float(value)
-
-
 def _process_options(args) -> dict:
     return {"threshold": args.threshold, "background": args.background, "gain_e_per_adu": args.gain}
 
 
 def _cmd_model(args) -> int:
-    from startrack.lut.core import model_lut
-    from startrack.psf.models import PixelGaussian
-
     lut = model_lut(
         args.estimator,
-        PixelGaussian(args.sigma_psf),
+        PixelGaussian(SIGMA_PSF.parse(args.sigma_psf)),
         args.roi,
         n_nodes=args.nodes,
         flux_e=args.flux_e,
@@ -176,9 +182,6 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_measured(args) -> int:
-    from startrack.errors import ParameterError
-    from startrack.pipeline.luts import measured_lut_from_frames
-
     if len(args.truth) != len(args.frames):
         raise ParameterError(f"`--truth` needs one CSV per frame: {len(args.frames)} frames, {len(args.truth)} CSVs")
     smoothing = args.smoothing
@@ -189,7 +192,7 @@ def _cmd_measured(args) -> int:
         args.truth,
         estimator=args.estimator,
         roi=args.roi,
-        sigma_psf=_sigma(args.sigma_psf),
+        sigma_psf=SIGMA_PSF_FRAMES.parse(args.sigma_psf),
         process=_process_options(args),
         bins=args.bins,
         smoothing=smoothing,
@@ -200,14 +203,11 @@ def _cmd_measured(args) -> int:
 
 
 def _cmd_blind(args) -> int:
-    from startrack.pipeline.luts import blind_lut_from_frames
-    from startrack.plots import save_phase_histograms
-
     lut, rep = blind_lut_from_frames(
         args.frames,
         estimator=args.estimator,
         roi=args.roi,
-        sigma_psf=_sigma(args.sigma_psf),
+        sigma_psf=SIGMA_PSF_FRAMES.parse(args.sigma_psf),
         process=_process_options(args),
         min_snr=args.min_snr,
         n_nodes=args.nodes,
@@ -221,29 +221,23 @@ def _cmd_blind(args) -> int:
         if k in rep:
             d[f"flatness_{k}"] = {kk: rep[k][kk] for kk in ("chi2", "dof", "p_value", "n")}
     if args.histogram:
-        import numpy as np
-
         panels = {"raw CoG": np.concatenate(rep["offsets"])}
         if "held_out_offsets" in rep:
             panels["blind LUT, held-out frame"] = np.concatenate(rep["held_out_offsets"])
         panels["blind LUT, in-sample"] = lut.apply(np.concatenate(rep["offsets"]))
-        d["histogram"] = str(save_phase_histograms(args.histogram, panels, title=f"{args.title + ': ' if args.title else ''}{rep['n_stars']} stars"))
+        title = f"{args.title + ': ' if args.title else ''}{rep['n_stars']} stars"
+        d["histogram"] = str(save_phase_histograms(args.histogram, panels, title=title))
     _print(d, args.json)
     return 0
 
 
 def _cmd_show(args) -> int:
-    from startrack.lut.core import load_lut
-
-    lut = load_lut(args.lut, sigma_psf=args.sigma_psf)
+    lut = load_lut(args.lut, sigma_psf=SIGMA_PSF.parse(args.sigma_psf))
     _print(_summary(lut), args.json)
     return 0
 
 
 def _cmd_list(args) -> int:
-    from startrack.errors import CalibrationError
-    from startrack.lut.core import load_lut_family, shipped_luts
-
     rows = []
     for name in shipped_luts():
         try:

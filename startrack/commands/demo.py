@@ -8,14 +8,22 @@ Example::
 Prints per estimator the RMS x error (px), the radial error (arcsec), the
 Cramer-Rao bound, completeness and time per frame; writes an overlay and an
 error-against-flux plot into ``--out``. No science here:
-:func:`startrack.pipeline.run_demo` does the work.
+:func:`startrack.demo.run_demo` does the work.
 """
 
 from __future__ import annotations
 
 import json
 
+from startrack.commands.options import SigmaPsfOption, add_fov, add_json_flag, add_out, add_read_noise, add_seed
+from startrack.demo import run_demo
+from startrack.errors import ParameterError
+from startrack.table import to_jsonable
+
 __all__ = ["register"]
+
+#: a Gaussian PSF radius, px
+SIGMA_PSF = SigmaPsfOption()
 
 
 def register(subparsers) -> None:
@@ -27,27 +35,24 @@ def register(subparsers) -> None:
         "estimators, and print each one's RMS error (px and arcsec) next to the Cramer-Rao bound, completeness "
         "and time per frame. Writes overlay.png, error_vs_flux.png, star tables and summary.json into --out.",
     )
-    p.add_argument("--out", default="startrack_demo", metavar="DIR", help="output folder (default ./startrack_demo)")
+    add_out(p, default="startrack_demo", help="output folder (default ./startrack_demo)")
     p.add_argument("--size", type=int, nargs="+", default=[1024], metavar="N",
                    help="frame size: N (square) or W H (default 1024)")
     p.add_argument("--stars", type=int, default=100, metavar="N", help="number of stars (default 100)")
-    p.add_argument("--sigma-psf", type=float, default=0.6, metavar="S", help="PSF radius, px (default 0.6)")
-    p.add_argument("--read-noise", type=float, default=10.0, metavar="E", help="read noise, e- (default 10)")
+    SIGMA_PSF.add(p, default=0.6, help="PSF radius, px (default 0.6)")
+    add_read_noise(p, default=10.0, help="read noise, e- (default 10)")
     p.add_argument("--flux", type=float, nargs=2, default=[1e3, 1e5], metavar=("LO", "HI"),
                    help="star flux range, e- (log-uniform; default 1e3 1e5)")
-    p.add_argument("--fov-deg", type=float, default=10.0, metavar="D", help="horizontal field of view (default 10)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    add_fov(p, default=10.0, help="horizontal field of view (default 10)")
+    add_seed(p, default=1)
     p.add_argument("--repeats", type=int, default=3, help="timed runs per estimator; the median is shown (default 3)")
     p.add_argument("--no-files", action="store_true", help="do not write figures and tables")
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_json_flag(p)
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(args) -> int:
-    from startrack.demo import run_demo
-    from startrack.errors import ParameterError
-    from startrack.table import to_jsonable
-
+    sigma_psf = SIGMA_PSF.parse(args.sigma_psf)
     if len(args.size) == 1:
         shape = (args.size[0], args.size[0])
     elif len(args.size) == 2:
@@ -57,7 +62,7 @@ def _cmd_demo(args) -> int:
     res = run_demo(
         shape=shape,
         n_stars=args.stars,
-        sigma_psf=args.sigma_psf,
+        sigma_psf=sigma_psf,
         read_noise_e=args.read_noise,
         seed=args.seed,
         flux_range_e=tuple(args.flux),
@@ -67,12 +72,13 @@ def _cmd_demo(args) -> int:
     )
     rows = res["rows"]
     if args.json:
-        print(json.dumps(to_jsonable({"settings": res["settings"], "results": rows, "files": res["files"]}, nonfinite="null"), indent=1))
+        doc = {"settings": res["settings"], "results": rows, "files": res["files"]}
+        print(json.dumps(to_jsonable(doc, nonfinite="null"), indent=1))
         return 0
     cam = res["camera"]
     print(
         f"startrack demo: {shape[1]}x{shape[0]} px, {args.stars} stars, {args.flux[0]:.0e}-{args.flux[1]:.0e} e-, "
-        f"sigma_psf {args.sigma_psf} px, read noise {args.read_noise} e-, seed {args.seed}; "
+        f"sigma_psf {sigma_psf} px, read noise {args.read_noise} e-, seed {args.seed}; "
         f"FOV {args.fov_deg} deg ({cam.plate_scale_arcsec():.2f} arcsec/px)"
     )
     head = f"{'estimator':<18s}{'ROI':>5s}{'RMS x px':>10s}{'CRLB px':>10s}{'ratio':>7s}{'arcsec':>9s}" \

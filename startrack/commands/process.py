@@ -11,10 +11,30 @@ No science here: :func:`startrack.pipeline.process_frame` does the work.
 
 from __future__ import annotations
 
-import json
-import sys
+from startrack.centroid import CENTROIDERS
+from startrack.commands.options import (
+    SigmaPsfOption,
+    add_estimator,
+    add_focal_length,
+    add_fov,
+    add_json_file,
+    add_pixel_pitch,
+    add_read_noise,
+    add_roi,
+    camera_from_args,
+    write_json,
+    write_output,
+)
+from startrack.flags import describe
+from startrack.io import read_frame, read_truth
+from startrack.pipeline import accuracy, process_frame, table_records
+from startrack.plots import overlay
+from startrack.table import Table, to_jsonable
 
 __all__ = ["register"]
+
+#: a number, a pair SX,SY (elliptical PSF), 'auto' (fit on the frame) or 'none'
+SIGMA_PSF = SigmaPsfOption(auto=True, pair=True, none=True)
 
 
 def register(subparsers) -> None:
@@ -27,14 +47,13 @@ def register(subparsers) -> None:
         "0-based, integers at pixel centres; fluxes in electrons above background; angles in radians.",
     )
     p.add_argument("frame", metavar="FRAME", help="frame file (PNG, TIFF, FITS); RGB(A) becomes grey (mean of R, G, B)")
-    p.add_argument("--estimator", default="cog_lut", help="centroid estimator (default cog_lut; see --list-estimators)")
+    add_estimator(p, default="cog_lut", help="centroid estimator (default cog_lut; see --list-estimators)")
     p.add_argument("--list-estimators", action="store_true", help="print the registered estimators and exit")
-    p.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size, odd (default 3)")
-    p.add_argument("--sigma-psf", default="auto", metavar="S|auto",
-                   help="PSF radius in px (used by cog_lut, mle, ... and the flux estimate), or 'auto' (default) "
-                   "to fit it on the frame's bright isolated stars")
-    p.add_argument("--read-noise", type=float, default=None, metavar="E",
-                   help="pixel noise in e- for estimators that model it (default: measured background noise)")
+    add_roi(p, default=3)
+    SIGMA_PSF.add(p, default="auto",
+                  help="PSF radius in px (used by cog_lut, mle, ... and the flux estimate), a pair SX,SY (elliptical "
+                  "PSF), or 'auto' (default) to fit it on the frame's bright isolated stars")
+    add_read_noise(p, help="pixel noise in e- for estimators that model it (default: measured background noise)")
     p.add_argument("--gain", type=float, default=1.0, metavar="G", help="electrons per ADU (default 1)")
     p.add_argument("--saturation", type=float, default=None, metavar="ADU",
                    help="saturation level, ADU (default: the integer dtype maximum)")
@@ -47,55 +66,18 @@ def register(subparsers) -> None:
     p.add_argument("--predicted", default=None, metavar="CSV",
                    help="tracking mode: CSV of predicted positions (x, y); no maximum search")
     cam = p.add_argument_group("camera (adds angles phi_x, phi_y and unit vectors ux, uy, uz)")
-    cam.add_argument("--focal-length-mm", type=float, default=None, metavar="F")
-    cam.add_argument("--pixel-pitch-um", type=float, default=None, metavar="P")
-    cam.add_argument("--fov-deg", type=float, default=None, metavar="D", help="horizontal field of view, degrees")
+    add_focal_length(cam)
+    add_pixel_pitch(cam)
+    add_fov(cam)
     out = p.add_argument_group("output")
-    out.add_argument("--json", default=None, metavar="FILE", help="write a JSON object (stars, timings); '-' = stdout")
+    add_json_file(out, help="write a JSON object (stars, timings); '-' = stdout")
     out.add_argument("--csv", default=None, metavar="FILE", help="write the star table as CSV ('-' = stdout)")
     out.add_argument("--overlay", default=None, metavar="PNG", help="write a picture of the frame with detections")
     out.add_argument("--max-rows", type=int, default=20, metavar="N", help="rows of the printed summary (default 20)")
     p.set_defaults(func=_cmd_process)
 
 
-def _camera(args, shape):
-    from startrack.camera import Camera
-    from startrack.errors import ParameterError
-
-    if args.fov_deg is not None:
-        if args.focal_length_mm is not None:
-            raise ParameterError("give either `--fov-deg` or `--focal-length-mm` with `--pixel-pitch-um`, not both")
-        return Camera.from_fov(args.fov_deg, shape, pixel_pitch_um=args.pixel_pitch_um)
-    if args.focal_length_mm is not None or args.pixel_pitch_um is not None:
-        if args.focal_length_mm is None or args.pixel_pitch_um is None:
-            raise ParameterError(
-                "`--focal-length-mm` and `--pixel-pitch-um` go together, got "
-                f"focal_length_mm={args.focal_length_mm!r}, pixel_pitch_um={args.pixel_pitch_um!r}"
-            )
-        return Camera(focal_length_mm=args.focal_length_mm, pixel_pitch_um=args.pixel_pitch_um, shape=shape)
-    return None
-
-
-def _sigma(value):
-    from startrack.errors import ParameterError
-
-    if value is None or value == "auto":
-        return value
-    if value == "none":
-        return None
-    try:
-        return float(value)
-    except ValueError:
-        raise ParameterError(f"`--sigma-psf` must be a number of pixels or 'auto', got {value!r}") from None
-
-
 def _cmd_process(args) -> int:
-    from startrack.centroid import CENTROIDERS
-    from startrack.io.files import read_truth
-    from startrack.io.frames import read_frame
-    from startrack.pipeline.core import accuracy, process_frame, table_records
-    from startrack.table import Table, atomic_write_text, to_jsonable
-
     if args.list_estimators:
         print("\n".join(sorted(CENTROIDERS)))
         return 0
@@ -104,12 +86,12 @@ def _cmd_process(args) -> int:
     predicted = None
     if args.predicted:
         predicted = Table.from_csv(args.predicted, required=("x", "y")).xy()
-    camera = _camera(args, frame.shape[:2])
+    camera = camera_from_args(args, frame.shape[:2])
     stars = process_frame(
         frame,
         estimator=args.estimator,
         roi=args.roi,
-        sigma_psf=_sigma(args.sigma_psf),
+        sigma_psf=SIGMA_PSF.parse(args.sigma_psf),
         read_noise_e=args.read_noise,
         camera=camera,
         background=args.background,
@@ -139,31 +121,18 @@ def _cmd_process(args) -> int:
     if truth is not None:
         summary["accuracy"] = accuracy(stars)
     if args.overlay:
-        from startrack.plots import overlay
-
         overlay(frame, stars, truth=truth, path=args.overlay,
                 title=f"{args.frame}: {len(stars)} stars ({meta.get('estimator')} {args.roi}x{args.roi})")
     if args.csv:
-        text = stars.to_csv()
-        if args.csv == "-":
-            sys.stdout.write(text)
-        else:
-            atomic_write_text(args.csv, text)
+        write_output(args.csv, stars.to_csv())
     if args.json:
-        obj = dict(summary, stars=table_records(stars))
-        text = json.dumps(to_jsonable(obj, nonfinite="null"), indent=1)
-        if args.json == "-":
-            sys.stdout.write(text + "\n")
-        else:
-            atomic_write_text(args.json, text + "\n")
+        write_json(args.json, to_jsonable(dict(summary, stars=table_records(stars)), nonfinite="null"))
     if args.json != "-" and args.csv != "-":
         _print_summary(stars, summary, args.max_rows)
     return 0
 
 
 def _print_summary(stars, summary, max_rows):
-    from startrack.flags import describe
-
     t = summary["timings_ms"]
     print(
         f"{summary['frame']}: {summary['n_stars']} stars; background {summary['background_adu']:.6g} ADU, "

@@ -11,15 +11,35 @@ convention (roll = angle of north from image up, counter-clockwise)::
         --fov-deg 11.425 --shape 768 1024 --aperture-mm 18.4 --exposure-s 0.2 --out sky.png
 
 Beside ``field.png`` it writes ``field.truth.csv`` and ``field.json`` (every
-setting and the seed; :func:`startrack.render.rerender` repeats the frame).
-No science here: everything comes from :mod:`startrack.render`.
+setting and the seed; :func:`startrack.rendering.rerender` repeats the frame).
+No science here: everything comes from :mod:`startrack.rendering`.
 """
 
 from __future__ import annotations
 
 import json
 
+from startrack.commands.options import (
+    SigmaPsfOption,
+    add_focal_length,
+    add_fov,
+    add_json_flag,
+    add_out,
+    add_pixel_pitch,
+    add_read_noise,
+    add_seed,
+    camera_from_args,
+)
+from startrack.detector import Detector
+from startrack.errors import ParameterError
+from startrack.flags import Flag
+from startrack.psf import Airy, PixelGaussian
+from startrack.rendering import render_field, render_sky_field, save_render
+
 __all__ = ["register"]
+
+#: a Gaussian PSF radius, px
+SIGMA_PSF = SigmaPsfOption()
 
 
 def register(subparsers) -> None:
@@ -30,10 +50,10 @@ def register(subparsers) -> None:
         description="Render a synthetic star-tracker frame with exact truth. Units: electrons (e-), pixels, "
         "degrees where the option says deg. Writes FRAME, FRAME-stem.truth.csv and FRAME-stem.json.",
     )
-    p.add_argument("--out", required=True, metavar="FRAME", help="output frame (.png, .tif/.tiff, .fits)")
+    add_out(p, required=True, metavar="FRAME", help="output frame (.png, .tif/.tiff, .fits)")
     p.add_argument("--shape", type=int, nargs=2, default=[1024, 1024], metavar=("H", "W"),
                    help="frame rows and columns (default 1024 1024)")
-    p.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
+    add_seed(p, default=0, metavar="K")
     g = p.add_argument_group("random field")
     g.add_argument("--stars", type=int, default=100, metavar="N", help="number of random stars (default 100)")
     g.add_argument("--flux-range", type=float, nargs=2, default=[1e3, 1e5], metavar=("LO", "HI"),
@@ -45,21 +65,21 @@ def register(subparsers) -> None:
     s.add_argument("--ra-deg", type=float, help="boresight right ascension, deg (J2000)")
     s.add_argument("--dec-deg", type=float, help="boresight declination, deg (J2000)")
     s.add_argument("--roll-deg", type=float, default=0.0, help="roll, deg (tetra3 convention, default 0)")
-    s.add_argument("--fov-deg", type=float, help="horizontal field of view, deg (pinhole, boresight at centre)")
-    s.add_argument("--focal-length-mm", type=float, help="focal length, mm (with --pixel-pitch-um, instead of FOV)")
+    add_fov(s, help="horizontal field of view, deg (pinhole, boresight at centre)")
+    add_focal_length(s, help="focal length, mm (with --pixel-pitch-um, instead of FOV)")
     s.add_argument("--aperture-mm", type=float, default=20.0, help="entrance pupil diameter, mm (default 20)")
     s.add_argument("--mag-limit", type=float, default=None, help="faintest V magnitude rendered (default all)")
     s.add_argument("--epoch", type=float, default=None, help="apply proper motion to this epoch, years")
     s.add_argument("--throughput", type=float, default=1.0, help="optics transmission (default 1)")
     q = p.add_argument_group("PSF")
     q.add_argument("--psf", choices=["gauss", "airy"], default="gauss", help="PSF model (default gauss)")
-    q.add_argument("--sigma-psf", type=float, default=0.6, metavar="S", help="Gaussian PSF radius, px (default 0.6)")
+    SIGMA_PSF.add(q, default=0.6, help="Gaussian PSF radius, px (default 0.6)")
     q.add_argument("--wavelength-um", type=float, default=0.55, help="Airy: wavelength, um (default 0.55)")
     q.add_argument("--f-number", type=float, default=4.0, help="Airy: f-number (default 4)")
-    q.add_argument("--pixel-pitch-um", type=float, default=None, help="pixel pitch, um (Airy default 5)")
+    add_pixel_pitch(q, help="pixel pitch, um (Airy default 5)")
     q.add_argument("--stamp-size", type=int, default=None, help="odd stamp size, px (default: the PSF's)")
     d = p.add_argument_group("detector")
-    d.add_argument("--read-noise", type=float, default=10.0, metavar="R", help="read noise, e- RMS (default 10)")
+    add_read_noise(d, default=10.0, metavar="R", help="read noise, e- RMS (default 10)")
     d.add_argument("--background", type=float, default=0.0, help="background, e-/pixel (default 0)")
     d.add_argument("--dark-current", type=float, default=0.0, help="dark current, e-/s/pixel (default 0)")
     d.add_argument("--exposure-s", type=float, default=1.0, help="exposure, s (default 1)")
@@ -68,35 +88,24 @@ def register(subparsers) -> None:
     d.add_argument("--bit-depth", type=int, default=16, help="ADC bits (default 16)")
     d.add_argument("--full-well", type=float, default=float("inf"), help="full well, e- (default inf)")
     d.add_argument("--qe", type=float, default=1.0, help="quantum efficiency (sky fields; default 1)")
-    p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
+    add_json_flag(p, help="print a JSON summary instead of text")
     p.set_defaults(func=_cmd_render)
 
 
 def _cmd_render(args) -> int:
-    from startrack.camera import Camera
-    from startrack.detector import Detector
-    from startrack.errors import ParameterError
-    from startrack.flags import Flag
-    from startrack.psf.models import Airy, PixelGaussian
-    from startrack.rendering.core import render_field, render_sky_field, save_render
-
     shape = tuple(args.shape)
+    sigma_psf = SIGMA_PSF.parse(args.sigma_psf)
     det = Detector(shape, read_noise_e=args.read_noise, dark_current_e_s=args.dark_current, exposure_s=args.exposure_s,
                    background_e=args.background, gain_e_per_adu=args.gain, offset_adu=args.offset,
                    bit_depth=args.bit_depth, full_well_e=args.full_well, qe=args.qe)
     if args.psf == "airy":
         psf = Airy(args.wavelength_um, args.f_number, args.pixel_pitch_um or 5.0)
     else:
-        psf = PixelGaussian(args.sigma_psf)
+        psf = PixelGaussian(sigma_psf)
     if args.catalog:
         if args.ra_deg is None or args.dec_deg is None:
             raise ParameterError("`--ra-deg` and `--dec-deg` are required with --catalog")
-        if args.fov_deg is not None:
-            cam = Camera.from_fov(args.fov_deg, shape, pixel_pitch_um=args.pixel_pitch_um)
-        elif args.focal_length_mm is not None and args.pixel_pitch_um is not None:
-            cam = Camera(focal_length_mm=args.focal_length_mm, pixel_pitch_um=args.pixel_pitch_um, shape=shape)
-        else:
-            raise ParameterError("give `--fov-deg`, or `--focal-length-mm` with `--pixel-pitch-um`, for --catalog")
+        cam = camera_from_args(args, shape, required_for="for --catalog")
         frame, truth, settings = render_sky_field(
             cam, (args.ra_deg, args.dec_deg, args.roll_deg), psf, det, args.seed, aperture_mm=args.aperture_mm,
             catalog=args.catalog, mag_limit=args.mag_limit, epoch=args.epoch, throughput=args.throughput,

@@ -13,18 +13,26 @@ Several frames are solved one by one; ``--calibrate`` then fits one camera
 
 Exit code 0 when solved (every frame), 1 when a frame could not be solved (the
 reason is printed; with ``--calibrate``, when fewer than 2 frames solved), 2 on
-bad input. No science here: :func:`startrack.realframe.read_real_frame`,
-:func:`startrack.attitude.solve_frame` and :func:`startrack.attitude.calibrate_camera`
+bad input. No science here: :func:`startrack.io.read_real_frame`,
+:func:`startrack.pipeline.solve_frame` and :func:`startrack.attitude.calibrate_camera`
 do the work.
 """
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
+from startrack.attitude import calibrate_camera, predict_catalogue
+from startrack.commands.options import SigmaPsfOption, add_estimator, add_fov, add_json_file, add_roi, write_json
+from startrack.errors import ParameterError
+from startrack.io import read_real_frame
+from startrack.pipeline import solve_frame
+from startrack.plots import overlay, save_figure
+
 __all__ = ["register"]
+
+#: a number, a pair SX,SY (elliptical PSF) or 'auto' (fit on the frame)
+SIGMA_PSF = SigmaPsfOption(auto=True, pair=True)
 
 
 def register(subparsers) -> None:
@@ -41,15 +49,13 @@ def register(subparsers) -> None:
     p.add_argument("frames", nargs="+", metavar="FRAME",
                    help="frame file(s) (PNG, TIFF, FITS; 8/16-bit, 12-bit shifted, RGB(A)); several frames of one "
                         "camera with --calibrate")
-    p.add_argument("--fov-deg", type=float, required=True, metavar="D",
-                   help="nominal horizontal field of view, degrees (outer pixel edges)")
+    add_fov(p, required=True, help="nominal horizontal field of view, degrees (outer pixel edges)")
     p.add_argument("--fov-tolerance", type=float, default=0.01, metavar="F",
                    help="relative error of --fov-deg tolerated (default 0.01 = 1%%)")
-    p.add_argument("--estimator", default="cog", help="centroid estimator (default cog)")
-    p.add_argument("--roi", type=int, default=5, metavar="K", help="ROI size, odd (default 5)")
-    p.add_argument("--sigma-psf", default=None, metavar="S|SX,SY|auto",
-                   help="PSF radius in px, a pair SX,SY (elliptical PSF), or 'auto' to fit it on the frame "
-                        "(needed by cog_lut, mle, ...)")
+    add_estimator(p, default="cog")
+    add_roi(p, default=5)
+    SIGMA_PSF.add(p, help="PSF radius in px, a pair SX,SY (elliptical PSF), or 'auto' to fit it on the frame "
+                          "(needed by cog_lut, mle, ...)")
     p.add_argument("--elliptical-psf", action="store_true",
                    help="with --sigma-psf auto: give the fitted (sigma_x, sigma_y) to the estimators with an "
                         "elliptical model (mle, lsq, cog_lut) instead of their geometric mean")
@@ -67,7 +73,7 @@ def register(subparsers) -> None:
     p.add_argument("--min-matches", type=int, default=6, metavar="N", help="fewest matched stars (default 6)")
     p.add_argument("--false-alarm", type=float, default=1e-6, metavar="P",
                    help="largest accepted false-match probability (default 1e-6)")
-    p.add_argument("--json", default=None, metavar="FILE", help="write the result as JSON ('-' = stdout)")
+    add_json_file(p)
     p.add_argument("--overlay", default=None, metavar="PNG",
                    help="write a picture of the frame with detections and matched catalogue stars")
     p.add_argument("--max-rows", type=int, default=40, metavar="N", help="per-star rows printed (default 40)")
@@ -79,24 +85,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_solve)
 
 
-def _sigma(value):
-    from startrack.errors import ParameterError
-
-    if value is None or value == "auto":
-        return value
-    try:
-        parts = [float(v) for v in value.split(",")]
-    except ValueError:
-        parts = []
-    if len(parts) not in (1, 2):
-        raise ParameterError(f"`--sigma-psf` must be a number of pixels, a pair SX,SY or 'auto', got {value!r}")
-    return parts[0] if len(parts) == 1 else tuple(parts)
-
-
 def _solve_one(path, args):
-    from startrack.io.real import read_real_frame
-    from startrack.pipeline.solve import solve_frame
-
     rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch
     res, stars = solve_frame(
@@ -104,7 +93,7 @@ def _solve_one(path, args):
         args.fov_deg,
         estimator=args.estimator,
         roi=args.roi,
-        sigma_psf=_sigma(args.sigma_psf),
+        sigma_psf=SIGMA_PSF.parse(args.sigma_psf),
         threshold=args.threshold,
         background=args.background,
         epoch=epoch,
@@ -124,19 +113,7 @@ def _solve_one(path, args):
     return rf, res, stars, out
 
 
-def _write_json(args, out):
-    from startrack.table import atomic_write_text
-
-    text = json.dumps(out, indent=1)
-    if args.json == "-":
-        sys.stdout.write(text + "\n")
-    else:
-        atomic_write_text(args.json, text + "\n")
-
-
 def _cmd_solve(args) -> int:
-    from startrack.errors import ParameterError
-
     if args.calibrate and len(args.frames) < 2:
         raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
     if args.overlay and len(args.frames) > 1:
@@ -147,7 +124,7 @@ def _cmd_solve(args) -> int:
         if args.overlay:
             _overlay(rf.data, stars, res, args)
         if args.json:
-            _write_json(args, out)
+            write_json(args.json, out)
         if args.json != "-":
             _print(res, rf, stars, args)
         return 0 if res.solved else 1
@@ -163,8 +140,6 @@ def _cmd_solve(args) -> int:
     doc = {"results": outs}
     rc = 0 if all(r.solved for r in results) else 1
     if args.calibrate:
-        from startrack.attitude.core import calibrate_camera
-
         solved = [i for i, r in enumerate(results) if r.solved]
         if len(solved) < 2:
             msg = f"only {len(solved)} of {len(results)} frames solved: at least 2 are needed to calibrate"
@@ -179,7 +154,7 @@ def _cmd_solve(args) -> int:
             if args.json != "-":
                 _print_calibration(cal, [args.frames[i] for i in solved], [results[i] for i in solved])
     if args.json:
-        _write_json(args, doc)
+        write_json(args.json, doc)
     return rc
 
 
@@ -207,9 +182,6 @@ def _print_calibration(cal, names, results):
 
 
 def _overlay(frame, stars, res, args):
-    from startrack.attitude.core import predict_catalogue
-    from startrack.plots import overlay, save_figure
-
     pred = predict_catalogue(res, mag_limit=args.mag_limit)
     title = (f"{args.frame}: " + (f"RA {res.ra_deg:.4f} Dec {res.dec_deg:.4f} roll {res.roll_deg:.3f} deg, "
                                   f"{res.n_matches} matches" if res.solved else "not solved"))

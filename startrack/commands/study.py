@@ -1,12 +1,25 @@
-"""``startrack study``: run Monte Carlo studies and reproduce the paper's tables and figures."""
+"""``startrack study``: run Monte Carlo studies and reproduce the paper's tables and figures.
+
+Examples::
+
+    startrack study run --grid --scenario acquisition --sigma 0.4:1.2:0.1 --n-photons 1000,10000 \\
+        --roi 3,5,7 --estimator cog --estimator t3=cog_threshold:n_sigma=3 --trials 20000 --out runs/my_study
+    startrack study run study.toml --out runs/my_study
+    startrack study reproduce table2 --quick --out runs/t2
+
+No science here: :func:`startrack.study.run_study` and :func:`startrack.paper.reproduce` do the work.
+"""
 
 from __future__ import annotations
 
 import json
 
+from startrack.commands.options import add_estimator, add_json_flag, add_out, add_seed, add_subcommands
 from startrack.errors import StudyError
+from startrack.paper import TARGETS, reproduce
+from startrack.study import StudyConfig, load_config_toml, run_study
 
-TARGETS = ("table2", "table1", "fig3", "fig4", "fig5", "fig6", "fig7")
+__all__ = ["register"]
 
 
 def _floats(text):
@@ -45,9 +58,10 @@ def _estimator(text):
     return {"name": name.strip(), "settings": settings, "label": label.strip()}
 
 
-def register(subparsers):
+def register(subparsers) -> None:
+    """Add the ``study`` command and its subcommands to `subparsers`."""
     p = subparsers.add_parser("study", help="Monte Carlo studies and the paper's reproduction")
-    sub = p.add_subparsers(dest="study_command", metavar="SUBCOMMAND")
+    sub = add_subcommands(p, "study_command")
 
     r = sub.add_parser("run", help="run (or resume) a study from a TOML file or a --grid")
     r.add_argument("config", nargs="?", help="study configuration (TOML)")
@@ -57,11 +71,11 @@ def register(subparsers):
     r.add_argument("--n-photons", default="1000", help="photon numbers Np, e-")
     r.add_argument("--roi", default="3", help="odd ROI sizes, e.g. 3,5,7")
     r.add_argument("--read-noise", default="10", help="pixel noise s_eta, e-")
-    r.add_argument("--estimator", action="append", default=None,
-                   help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value")
+    add_estimator(r, repeatable=True,
+                  help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value")
     r.add_argument("--trials", type=int, default=10000, help="trials per cell")
     r.add_argument("--block", type=int, default=10000, help="trials per task")
-    r.add_argument("--seed", type=int, default=0)
+    add_seed(r, default=0)
     _common(r)
     r.set_defaults(func=_run)
 
@@ -71,21 +85,18 @@ def register(subparsers):
     q.add_argument("--trials", type=int, default=None, help="override the trial count per cell")
     _common(q)
     q.set_defaults(func=_reproduce)
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
 def _common(p):
-    p.add_argument("--out", required=True, help="output folder (resumable)")
+    add_out(p, required=True, help="output folder (resumable)")
     p.add_argument("--scheduler", default="local", choices=["local", "dask"])
     p.add_argument("--address", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_json_flag(p, help="print a JSON summary")
 
 
 def _run(args) -> int:
-    from startrack.study.core import StudyConfig, load_config_toml, run_study
-
     if args.config and args.grid:
         raise StudyError("give either CONFIG.toml or --grid, not both")
     if args.config:
@@ -111,13 +122,12 @@ def _run(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"study done in {res.wall_s:.1f} s: {len(res.table)} rows -> {args.out}/results.csv, {args.out}/minima.csv")
+        print(f"study done in {res.wall_s:.1f} s: {len(res.table)} rows -> "
+              f"{args.out}/results.csv, {args.out}/minima.csv")
     return 0
 
 
 def _reproduce(args) -> int:
-    from startrack.paper.reproduce import reproduce
-
     out = reproduce(args.target, args.out, quick=args.quick, n_trials=args.trials, scheduler=args.scheduler,
                     address=args.address, n_workers=args.workers, progress=not args.no_progress)
     if args.json:

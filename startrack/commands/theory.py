@@ -13,18 +13,25 @@ from __future__ import annotations
 
 import json
 
+from startrack import theory
+from startrack.commands.options import SigmaPsfOption, add_json_flag, add_read_noise, add_roi, add_subcommands
+
 __all__ = ["register"]
+
+#: PSF radii, px: several for ``crlb`` (a table over them), one for ``errors``
+SIGMA_PSF_MANY = SigmaPsfOption(many=True)
+SIGMA_PSF = SigmaPsfOption()
 
 
 def _add_common(p, *, exact=True):
-    p.add_argument("--read-noise", type=float, default=10.0, metavar="E", help="pixel noise sigma_eta in e- (default 10)")
+    add_read_noise(p, default=10.0, help="pixel noise sigma_eta in e- (default 10)")
     if exact:
         p.add_argument(
             "--exact",
             action="store_true",
             help="exact Poisson-Gaussian likelihood instead of Winick's Gaussian approximation",
         )
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    add_json_flag(p, help="print JSON instead of a table")
 
 
 def register(subparsers) -> None:
@@ -35,12 +42,11 @@ def register(subparsers) -> None:
         description="The paper's analytic centroid errors and the Cramer-Rao lower bound. "
         "Units: photons in e-, read noise in e-, sigma and errors in pixels.",
     )
-    sub = p.add_subparsers(dest="theory_command", metavar="SUBCOMMAND")
-    p.set_defaults(func=lambda args: _no_sub(p))
+    sub = add_subcommands(p, "theory_command")
 
     c = sub.add_parser("crlb", help="Cramer-Rao bound on x (px) for given photons and PSF radius")
     c.add_argument("--photons", type=float, nargs="+", required=True, metavar="N", help="total photoelectrons")
-    c.add_argument("--sigma-psf", type=float, nargs="+", required=True, metavar="S", help="PSF radius in px")
+    SIGMA_PSF_MANY.add(c, required=True, help="PSF radius in px")
     c.add_argument(
         "--at-centre",
         action="store_true",
@@ -58,15 +64,10 @@ def register(subparsers) -> None:
 
     e = sub.add_parser("errors", help="every analytic error term for one configuration")
     e.add_argument("--photons", type=float, required=True, metavar="N", help="total photoelectrons")
-    e.add_argument("--sigma-psf", type=float, required=True, metavar="S", help="PSF radius in px")
-    e.add_argument("--roi", type=int, default=3, metavar="K", help="ROI size (odd, default 3)")
+    SIGMA_PSF.add(e, required=True, help="PSF radius in px")
+    add_roi(e, default=3, help="ROI size (odd, default 3)")
     _add_common(e)
     e.set_defaults(func=_cmd_errors)
-
-
-def _no_sub(parser) -> int:
-    parser.print_help()
-    return 2
 
 
 def _likelihood(args) -> str:
@@ -92,29 +93,28 @@ def _fmt(v) -> str:
 
 
 def _cmd_crlb(args) -> int:
-    from startrack import theory
-
     rows = []
     for n in args.photons:
-        for s in args.sigma_psf:
+        for s in SIGMA_PSF_MANY.parse(args.sigma_psf):
             b = theory.crlb(n, s, args.read_noise, average=not args.at_centre, likelihood=_likelihood(args))
-            rows.append({"photons": n, "sigma_psf": s, "read_noise_e": args.read_noise, "crlb_px": b, "crlb_normalised": b / s})
+            rows.append({"photons": n, "sigma_psf": s, "read_noise_e": args.read_noise, "crlb_px": b,
+                         "crlb_normalised": b / s})
     meta = {"average": not args.at_centre, "likelihood": _likelihood(args)}
     if args.json:
         print(json.dumps({**meta, "rows": rows}))
     else:
         where = "averaged over the pixel phase" if meta["average"] else "at x0 = y0 = 0"
         print(f"Cramer-Rao bound on x ({where}, {meta['likelihood']} likelihood)")
-        _print_table(["photons", "sigma_psf", "read_noise_e", "crlb_px", "crlb/sigma"], [list(r.values()) for r in rows])
+        _print_table(["photons", "sigma_psf", "read_noise_e", "crlb_px", "crlb/sigma"],
+                     [list(r.values()) for r in rows])
     return 0
 
 
 def _cmd_optimum(args) -> int:
-    from startrack import theory
-
     rows = []
     for n in args.photons:
-        opt = theory.optimum_sigma(n, args.read_noise, likelihood=_likelihood(args), bounds=(args.min_sigma, args.max_sigma))
+        opt = theory.optimum_sigma(n, args.read_noise, likelihood=_likelihood(args),
+                                   bounds=(args.min_sigma, args.max_sigma))
         rows.append({"photons": n, "read_noise_e": args.read_noise, **opt.as_dict()})
     if args.json:
         print(json.dumps({"likelihood": _likelihood(args), "rows": rows}))
@@ -148,15 +148,15 @@ _ERROR_LABELS = [
 
 
 def _cmd_errors(args) -> int:
-    from startrack import theory
-
-    b = theory.error_budget(args.photons, args.sigma_psf, args.roi, args.read_noise, likelihood=_likelihood(args))
-    inputs = {"photons": args.photons, "sigma_psf": args.sigma_psf, "roi": args.roi, "read_noise_e": args.read_noise}
+    sigma_psf = SIGMA_PSF.parse(args.sigma_psf)
+    b = theory.error_budget(args.photons, sigma_psf, args.roi, args.read_noise, likelihood=_likelihood(args))
+    inputs = {"photons": args.photons, "sigma_psf": sigma_psf, "roi": args.roi, "read_noise_e": args.read_noise}
     if args.json:
-        print(json.dumps({"inputs": inputs, "likelihood": _likelihood(args), "terms": {k: float(v) for k, v in b.items()}}))
+        terms = {k: float(v) for k, v in b.items()}
+        print(json.dumps({"inputs": inputs, "likelihood": _likelihood(args), "terms": terms}))
     else:
         print(
-            f"Np = {args.photons:g} e-, sigma_psf = {args.sigma_psf:g} px, ROI {args.roi}x{args.roi}, "
+            f"Np = {args.photons:g} e-, sigma_psf = {sigma_psf:g} px, ROI {args.roi}x{args.roi}, "
             f"read noise = {args.read_noise:g} e-"
         )
         _print_table(["term", "value"], [[label, float(b[key])] for key, label in _ERROR_LABELS])

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from startrack.errors import FrameError
+from startrack.io.frames import read_frame, to_grey
 
 #: sample types a real frame may have
 SUPPORTED_DTYPES = ("uint8", "uint16", "float32", "float64")
@@ -168,10 +169,8 @@ def epoch_from_name(name) -> float | None:
 
 def _read_raw(path: Path):
     """The stored image with its channels (OpenCV for PNG/TIFF, channels R first; io for FITS)."""
-    from startrack.io import frames as io
-
     if path.suffix.lower() in (".fits", ".fit", ".fts"):
-        return io.read_frame(path), 1
+        return read_frame(path), 1
     import cv2
 
     if not path.is_file():
@@ -198,8 +197,6 @@ def check_real_frame(img, channels: int = None, *, name: str = "frame"):
         a channel count other than 1, 3 or 4, or an alpha channel that is not
         constant (a transparency mask, not a camera frame).
     """
-    from startrack.io import frames as io
-
     a = np.asarray(img)
     if channels is None:
         channels = 1 if a.ndim == 2 else (a.shape[2] if a.ndim == 3 else -1)
@@ -217,7 +214,7 @@ def check_real_frame(img, channels: int = None, *, name: str = "frame"):
         alpha = a[:, :, 3]
         if alpha.min() != alpha.max():
             raise FrameError(f"`{name}` is RGBA with a varying alpha channel (a mask?); expected an opaque image")
-    grey = io.to_grey(a)
+    grey = to_grey(a)
     if a.ndim == 3 and a.shape[2] == 1:
         channels = 1
     return grey, channels

@@ -4,22 +4,19 @@ from __future__ import annotations
 
 __all__ = ['compare_estimators', 'DEMO_ESTIMATORS']
 
-import logging
-
 import numpy as np
 
 from startrack.flags import EXCLUDE_SCORING
-from startrack.pipeline.core import accuracy, process_frame
-
-log = logging.getLogger(__name__)
-
+from startrack.pipeline.process import process_frame
+from startrack.pipeline.truth import accuracy
+from startrack.theory import crlb
 
 #: estimators of ``startrack demo``: (registry name, ROI size)
 DEMO_ESTIMATORS = (("cog", 3), ("cog_lut", 3), ("iwcog", 5), ("gauss_regression", 7), ("mle", 3))
 
 
 def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, read_noise_e=None, camera=None,
-                       repeats: int = 3, skip_missing: bool = False, **settings):
+                       repeats: int = 3, **settings):
     """Process one frame with several estimators and score each against truth.
 
     Parameters
@@ -29,7 +26,8 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
     truth : Table
         True stars (``x``, ``y``, ``flux_e``).
     estimators : sequence of (name, roi)
-        Registered estimator names and their ROI sizes.
+        Registered estimator names and their ROI sizes; an unknown name
+        raises ParameterError (from :func:`process_frame`).
     sigma_psf : float
         PSF radius, px.
     read_noise_e : float, optional
@@ -40,8 +38,6 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
     repeats : int
         Time `repeats` runs of :func:`process_frame` (without truth, after
         one untimed warm-up run) and report the median, ms.
-    skip_missing : bool
-        Leave out estimators that are not registered instead of raising.
     **settings
         More :func:`process_frame` keywords.
 
@@ -51,18 +47,13 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
         Per estimator: ``estimator``, ``roi``, ``n``, ``rms_x``, ``rms_y`` (px),
         ``rms_arcsec`` (radial, with a camera), ``crlb_x`` (px: the RMS over
         the matched stars of the Cramer-Rao bound at their true flux,
-        ``theory.crlb``), ``crlb_arcsec`` (sqrt 2 crlb_x times the plate scale),
-        ``completeness``, ``time_ms``.
+        :func:`startrack.theory.crlb`), ``crlb_arcsec`` (sqrt 2 crlb_x times
+        the plate scale), ``completeness``, ``time_ms``.
     tables : dict of str -> Table
         The star tables (with truth columns), keyed ``"name kxk"``.
     """
-    from startrack.centroid import CENTROIDERS
-
     rows, tables = [], {}
     for name, k in estimators:
-        if name not in CENTROIDERS and skip_missing:
-            log.warning("estimator %r is not registered; skipped", name)
-            continue
         kw = dict(settings, estimator=name, roi=k, sigma_psf=sigma_psf, read_noise_e=read_noise_e, camera=camera)
         process_frame(frame, **kw)  # warm-up, untimed: one-off costs (a model LUT is built and cached)
         times = []
@@ -79,10 +70,7 @@ def compare_estimators(frame, truth, estimators=DEMO_ESTIMATORS, *, sigma_psf, r
 
 
 def _crlb_summary(stars, sigma_psf, read_noise_e, camera):
-    try:
-        from startrack.theory.core import crlb
-    except ImportError:  # pragma: no cover - theory is part of the package
-        return {"crlb_x": float("nan")}
+    """RMS over the matched, unflagged stars of the CRLB at their true flux (px, and arcsec with a camera)."""
     f = np.asarray(stars["truth_flux_e"], float)
     m = (np.asarray(stars["truth_id"]) >= 0) & np.isfinite(f) & (f > 0)
     m &= (np.asarray(stars["flags"]).astype(np.int64) & int(EXCLUDE_SCORING)) == 0

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-__all__ = ['frame_offsets', 'frames_offsets', 'measured_lut_from_frames', 'blind_lut_from_frames']
+__all__ = ["frame_offsets", "pooled_offsets", "measured_lut_from_frames", "blind_lut_from_frames"]
 
 from pathlib import Path
 
 import numpy as np
 
-from startrack.errors import CalibrationError, ParameterError
-from startrack.lut.core import Lut, blind_lut, measured_lut, uniformity_chi2
+from startrack.errors import ParameterError
+from startrack.flags import EXCLUDE_CALIBRATION
+from startrack.io import read_frame, read_truth
+from startrack.lut import Lut, blind_lut, measured_lut, uniformity_chi2
+from startrack.pipeline.process import process_frame
 
 
 def frame_offsets(frame, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, truth=None, **process_kwargs) -> dict:
@@ -42,44 +45,21 @@ def frame_offsets(frame, *, estimator: str = "cog", roi: int = 3, sigma_psf=None
         ``centre`` (n, 2) ROI centre pixels, ``flags`` (n,), ``table`` (the
         star table).
     """
-    from startrack.pipeline.core import process_frame
-
     kw = dict(process_kwargs)
     if sigma_psf is not None:
         kw["sigma_psf"] = sigma_psf
     table = process_frame(frame, estimator=estimator, roi=roi, truth=truth, lut=None, **kw)
-    cx, cy = _roi_centres(table)
+    cx, cy = np.asarray(table["roi_x"], float), np.asarray(table["roi_y"], float)
     meas = np.stack([np.asarray(table["x"], float) - cx, np.asarray(table["y"], float) - cy], axis=1)
     true = None
-    if truth is not None:
-        tx, ty = _true_positions(table)
-        true = np.stack([tx - cx, ty - cy], axis=1)
-    flags = np.asarray(table["flags"]) if "flags" in table else np.zeros(len(table), dtype=np.int64)
+    if truth is not None:  # unmatched stars have NaN truth columns
+        true = np.stack([np.asarray(table["truth_x"], float) - cx, np.asarray(table["truth_y"], float) - cy], axis=1)
+    flags = np.asarray(table["flags"])
     return {"measured": meas, "true": true, "centre": np.stack([cx, cy], axis=1), "flags": flags, "table": table}
 
 
-_CENTRE_COLUMNS = (("roi_x", "roi_y"), ("x_peak", "y_peak"), ("peak_x", "peak_y"), ("x_max", "y_max"), ("xc", "yc"))
-_TRUE_COLUMNS = (("truth_x", "truth_y"), ("x_true", "y_true"), ("true_x", "true_y"))
-
-
-def _roi_centres(table):
-    for cx, cy in _CENTRE_COLUMNS:
-        if cx in table and cy in table:
-            return np.asarray(table[cx], float), np.asarray(table[cy], float)
-    raise CalibrationError(
-        f"the star table has no ROI-centre columns (looked for {[c for c, _ in _CENTRE_COLUMNS]}); columns: {table.colnames}"
-    )
-
-
-def _true_positions(table):
-    for tx, ty in _TRUE_COLUMNS:
-        if tx in table and ty in table:
-            return np.asarray(table[tx], float), np.asarray(table[ty], float)
-    raise CalibrationError(f"the star table has no matched truth columns (x_true, y_true); columns: {table.colnames}")
-
-
-def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict:
-    """:func:`frame_offsets` over several frames, concatenated.
+def pooled_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict:
+    """:func:`frame_offsets` of several frames, the usable stars of all frames pooled into one sample.
 
     Parameters
     ----------
@@ -87,8 +67,10 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
     truths : iterable of Table, optional
         One truth table per frame.
     exclude_flags : int, optional
-        Stars with any of these flag bits are left out (default: edge,
-        saturated, masked, blended, hot-pixel and the unusable bits).
+        Stars with any of these flag bits are left out (default
+        :data:`startrack.flags.EXCLUDE_CALIBRATION`: edge, saturated, masked,
+        blended, hot-pixel and the unusable bits); with truth, so are stars
+        without a finite true offset.
     **kwargs
         Passed to :func:`frame_offsets`.
 
@@ -97,14 +79,14 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
     dict
         ``measured`` (n, 2), ``true`` (n, 2) or None, ``n_frames``, ``n_excluded``.
     """
-    from startrack.flags import EXCLUDE_CALIBRATION
-
     if exclude_flags is None:
         exclude_flags = int(EXCLUDE_CALIBRATION)
     frames = list(frames)
     truths = [None] * len(frames) if truths is None else list(truths)
     if len(truths) != len(frames):
-        raise ParameterError(f"`truths` must have one table per frame: {len(frames)} frames, {len(truths)} truth tables")
+        raise ParameterError(
+            f"`truths` must have one table per frame: {len(frames)} frames, {len(truths)} truth tables"
+        )
     meas, true, n_ex = [], [], 0
     for frame, truth in zip(frames, truths):  # per frame: each frame is processed on its own
         r = frame_offsets(frame, truth=truth, **kwargs)
@@ -125,8 +107,6 @@ def frames_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
 
 
 def _read_frames(frames):
-    from startrack.io.frames import read_frame
-
     out = []
     for f in frames:  # per file: reading is inherently per item
         out.append(read_frame(f) if isinstance(f, (str, Path)) else f)
@@ -136,8 +116,6 @@ def _read_frames(frames):
 def _read_truths(truths):
     if truths is None:
         return None
-    from startrack.io.files import read_truth
-
     return [read_truth(t) if isinstance(t, (str, Path)) else t for t in truths]
 
 
@@ -157,7 +135,7 @@ def measured_lut_from_frames(
     process : dict, optional
         More keywords of process_frame (threshold, background ...).
     **lut_kwargs
-        Keywords of :func:`measured_lut` (bins, true_range, smoothing ...).
+        Keywords of :func:`startrack.lut.measured_lut` (bins, true_range, smoothing ...).
 
     Returns
     -------
@@ -169,7 +147,7 @@ def measured_lut_from_frames(
     truths = _read_truths(truths)
     if truths is None:
         raise ParameterError("`truths` is required for a measured LUT (use blind_lut_from_frames without truth)")
-    got = frames_offsets(frames, truths, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
+    got = pooled_offsets(frames, truths, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
     lut = measured_lut(got["measured"], got["true"], estimator=estimator, roi=roi, **lut_kwargs)
     lut.meta.update(n_frames=got["n_frames"], n_excluded=got["n_excluded"])
     return lut
@@ -189,13 +167,13 @@ def blind_lut_from_frames(
         Use only stars with ``snr`` (paper Eq. 29) at least this: faint stars
         broaden the measured distribution (their noise is convolved into it).
     **lut_kwargs
-        Keywords of :func:`blind_lut`.
+        Keywords of :func:`startrack.lut.blind_lut`.
 
     Returns
     -------
     (Lut, dict)
         The LUT and a report: ``before`` and ``after`` flatness
-        (:func:`uniformity_chi2` of the raw and corrected offsets of the same
+        (:func:`startrack.lut.uniformity_chi2` of the raw and corrected offsets of the same
         stars, in-sample), and with two or more frames ``after_held_out``:
         each frame corrected with the LUT made from the other frames, pooled
         (an honest check: in-sample, a blind LUT is flat by construction).
@@ -203,8 +181,6 @@ def blind_lut_from_frames(
     """
     frames = _read_frames(frames)
     per_frame = []
-    from startrack.flags import EXCLUDE_CALIBRATION
-
     exclude = int(EXCLUDE_CALIBRATION)
     for fr in frames:  # per frame
         r = frame_offsets(fr, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))

@@ -1,21 +1,80 @@
-"""PSF width of a frame: detect bright isolated stars and fit them (``sigma_psf='auto'``)."""
+"""The PSF width of a frame: bright isolated stars fitted (:func:`estimate_sigma`), and ``sigma_psf="auto"`` resolved.
+
+:func:`resolve_sigma` is the one place where ``sigma_psf="auto"`` becomes a
+number (or a pair): :func:`startrack.pipeline.process_frame` and
+:func:`startrack.pipeline.solve_frame` both call it.
+"""
 
 from __future__ import annotations
 
-__all__ = ['estimate_sigma']
+__all__ = ["estimate_sigma", "resolve_sigma"]
 
 import logging
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from startrack._validate import check_odd_roi, check_positive
+from startrack._validate import check_odd_roi, check_positive, check_sigma_psf
+from startrack.acquire import default_saturation
 from startrack.errors import FrameError, ParameterError, ShapeError
-from startrack.psf.width import fit_star
+from startrack.flags import EXCLUDE_CALIBRATION
+from startrack.pipeline.settings import PipelineSettings
+from startrack.pipeline.stages import detect_stars
+from startrack.psf import fit_star
 
 log = logging.getLogger(__name__)
 
+#: what ``meta["sigma_psf_fit"]`` keeps of :func:`estimate_sigma`'s info
+FIT_SUMMARY = ("n_fit", "n_candidates", "spread_x", "spread_y", "elongation")
 
 
+def resolve_sigma(sigma_psf, frame, *, saturation=None, elliptical: bool = False):
+    """sigma_psf as a float, a pair (sigma_x, sigma_y) or None; fitted on `frame` for ``"auto"``.
+
+    Parameters
+    ----------
+    sigma_psf : float, (float, float), "auto" or None
+        PSF radius sigma_g, px.
+    frame : ndarray (H, W)
+        The frame (ADU), used only for ``"auto"``.
+    saturation : float, optional
+        Saturation level for the fit, ADU (default: the dtype maximum of an
+        integer frame, see :func:`estimate_sigma`).
+    elliptical : bool
+        With ``"auto"``: the fitted pair (sigma_x, sigma_y) instead of its
+        geometric mean sqrt(sigma_x sigma_y).
+
+    Returns
+    -------
+    sigma : float, (float, float) or None
+        The checked value (a number as float, a pair as a tuple of floats).
+    info : dict or None
+        With ``"auto"``: ``sigma_x``, ``sigma_y`` and the fit's ``n_fit``,
+        ``n_candidates``, ``spread_x``, ``spread_y``, ``elongation``
+        (a star table's ``meta["sigma_psf_fit"]``); None otherwise.
+
+    Raises
+    ------
+    ParameterError
+        A string other than "auto", a value that is not a number > 0 or such
+        a pair, or a fit that gave no usable width.
+    FrameError
+        ``"auto"`` on a frame with fewer than 3 usable stars.
+    """
+    if isinstance(sigma_psf, str):
+        if sigma_psf != "auto":
+            raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {sigma_psf!r}")
+        sx, sy, info = estimate_sigma(frame, saturation=saturation)
+        s = float(np.sqrt(sx * sy))
+        if not np.isfinite(s) or s <= 0:
+            raise ParameterError(f"`sigma_psf`='auto' could not estimate the PSF width from this frame (got {s!r})")
+        keep = {k: info[k] for k in FIT_SUMMARY if k in info}
+        if elliptical:
+            s = check_sigma_psf("sigma_psf", (sx, sy))
+        return s, {"sigma_x": float(sx), "sigma_y": float(sy), **keep}
+    if sigma_psf is not None:
+        return check_sigma_psf("sigma_psf", sigma_psf), None
+    return None, None
 
 
 def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_snr: float = 15.0,
@@ -28,7 +87,7 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     frame : ndarray (H, W)
         The frame (ADU; any real dtype).
     stars : Table, optional
-        A star table of this frame (``process_frame`` output: x, y, flux_e,
+        A star table of this frame (:func:`~startrack.pipeline.process_frame` output: x, y, flux_e,
         snr, peak, flags, roi_x, roi_y); default: made here with plain CoG, 5x5.
     n_stars : int
         Fit at most this many of the brightest eligible stars (default 30).
@@ -68,10 +127,6 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     (the constant ``b`` absorbs the local background). One least-squares fit
     per star: an inherently per-item loop over at most `n_stars` stars.
     """
-    from startrack.acquire.core import default_saturation
-    from startrack.flags import EXCLUDE_CALIBRATION
-    from startrack.pipeline.core import process_frame
-
     k = check_odd_roi("stamp", stamp, minimum=5)
     check_positive("n_stars", n_stars)
     check_positive("isolation_px", isolation_px)
@@ -83,7 +138,7 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     if saturation is None:
         saturation = default_saturation(a.dtype)
     if stars is None:
-        stars = process_frame(a, estimator="cog", roi=5, background=background, saturation=saturation)
+        stars = detect_stars(a, PipelineSettings(estimator="cog", roi=5, background=background, saturation=saturation))
     n_all = len(stars)
     info = {"n_candidates": 0, "n_fit": 0}
     if n_all == 0:
@@ -98,8 +153,6 @@ def estimate_sigma(frame, *, stars=None, n_stars: int = 30, stamp: int = 9, min_
     r = k // 2
     ok &= (cx >= r) & (cx < w - r) & (cy >= r) & (cy < h - r)
     # isolation from every detection
-    from scipy.spatial import cKDTree
-
     xy_all = np.column_stack([cx, cy]).astype(float)
     tree = cKDTree(xy_all)
     nn, _ = tree.query(xy_all, k=2)

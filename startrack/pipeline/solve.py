@@ -6,16 +6,12 @@ __all__ = ['solve_stars', 'solve_frame']
 
 import numpy as np
 
-from startrack.attitude.core import SolveResult, identify
+from startrack.attitude import SolveResult, identify
 from startrack.errors import ParameterError, ShapeError
+from startrack.flags import EXCLUDE_ATTITUDE
+from startrack.pipeline.process import process_frame
+from startrack.pipeline.sigma import resolve_sigma
 from startrack.table import Table
-
-
-#: star flags that keep a detection out of the attitude fit (it may still be matched)
-def _default_fit_exclude():
-    from startrack.flags import EXCLUDE_ATTITUDE
-
-    return int(EXCLUDE_ATTITUDE)
 
 
 def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_exclude=None,
@@ -56,7 +52,7 @@ def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_
     order = order[: int(max_stars)]
     xy = np.column_stack([stars["x"], stars["y"]]).astype(float)[order]
     if "flags" in stars:
-        excl = _default_fit_exclude() if fit_exclude is None else int(fit_exclude)
+        excl = int(EXCLUDE_ATTITUDE) if fit_exclude is None else int(fit_exclude)
         mask = (np.asarray(stars["flags"]).astype(np.int64)[order] & excl) == 0
     else:
         mask = None
@@ -74,14 +70,14 @@ def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf
     Parameters
     ----------
     frame : ndarray (H, W)
-        The frame (see :mod:`startrack.realframe` to read real ones).
+        The frame (see :func:`startrack.io.read_real_frame` to read real ones).
     fov_deg : float
         Nominal horizontal field of view, degrees. May be None when a
         calibrated camera is given as ``lens=`` (passed to :func:`identify`:
         identification through it, then only the attitude is fitted).
     estimator, roi, sigma_psf, threshold, background :
         Passed to ``process_frame``. ``sigma_psf="auto"`` estimates it from
-        the frame (:func:`startrack.psf_fit.estimate_sigma`): the geometric
+        the frame (:func:`startrack.pipeline.sigma.resolve_sigma`): the geometric
         mean of sigma_x and sigma_y, or with `elliptical_psf` the pair
         (sigma_x, sigma_y), which the estimators with an elliptical model
         use (``mle``, ``lsq``, ``cog_lut``; the others get the mean). A pair
@@ -101,19 +97,12 @@ def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf
     stars : Table
         The star table the solve used.
     """
-    from startrack.pipeline.core import process_frame
-
     frame = np.asarray(frame)
     if frame.ndim != 2:
         raise ShapeError(f"`frame` must be a 2-D (H, W) array, got shape {frame.shape}")
     pk = dict(process_kw or {})
-    if isinstance(sigma_psf, str):
-        if sigma_psf != "auto":
-            raise ParameterError(f"`sigma_psf` must be a number or 'auto', got {sigma_psf!r}")
-        from startrack.pipeline.sigma import estimate_sigma
-
-        sx, sy, _ = estimate_sigma(frame, saturation=saturation)
-        sigma_psf = (float(sx), float(sy)) if elliptical_psf else float(np.sqrt(sx * sy))
+    # "auto" is fitted here, before process_frame: a frame without stars to fit is an error, not an empty table
+    sigma_psf, _ = resolve_sigma(sigma_psf, frame, saturation=saturation, elliptical=elliptical_psf)
     if saturation is not None:
         pk.setdefault("saturation", saturation)
     if sigma_psf is not None:

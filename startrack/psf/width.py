@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-__all__ = ['fit_star']
+__all__ = ["fit_star"]
 
 import numpy as np
 
 from startrack.errors import ShapeError
-from startrack.psf.models import pixel_integrated_gaussian
+from startrack.psf.gaussian import pixel_integrated_gaussian
 
 
 def _model(p, k):

@@ -92,7 +92,7 @@ def read_bsc5(path=None, *, keep_deleted: bool = False) -> Table:
 
     Notes
     -----
-    Format (SOURCES.md, and the Harvard/SAO "BSC5" binary description): a
+    Format (``startrack/data/CREDITS.md`` and the Harvard/SAO "BSC5" binary description): a
     28-byte header of 7 little-endian int32, then N records of 32 bytes:
     XNO f4 (HR number), SRA0 f8 (rad), SDEC0 f8 (rad), IS char[2] (spectral
     type), MAG i2 (V x 100), XRPM f4 and XDPM f4 (rad/yr). The RA proper
@@ -124,7 +124,8 @@ def read_bsc5(path=None, *, keep_deleted: bool = False) -> Table:
         )
     if nstars > 0:
         raise CatalogError(
-            f"catalogue file {str(path)!r} holds B1950 positions (positive star count {nstars}); only J2000 is supported"
+            f"catalogue file {str(path)!r} holds B1950 positions (positive star count {nstars}); "
+            "only J2000 is supported"
         )
     nstars = -nstars
     need = _HEADER.itemsize + nstars * _RECORD.itemsize

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-__all__ = ['attitude_matrix', 'radecroll_from_matrix', 'quaternion_to_matrix', 'matrix_to_quaternion', 'as_attitude_matrix']
+__all__ = [
+    "attitude_matrix",
+    "radecroll_from_matrix",
+    "quaternion_to_matrix",
+    "matrix_to_quaternion",
+    "as_attitude_matrix",
+]
 
 import numpy as np
 
@@ -100,27 +106,40 @@ def quaternion_to_matrix(q, *, scalar_first: bool = True) -> np.ndarray:
         (w, x, y, z) with `scalar_first` (default), else (x, y, z, w). It is
         normalised; q and -q give the same matrix. The quaternion represents
         the same rotation as the attitude matrix: ``v_cam = R(q) @ v_icrs``.
+    scalar_first : bool
+        Order of the components of `q`.
+
+    Returns
+    -------
+    ndarray of shape (3, 3)
+        The rotation matrix (``scipy.spatial.transform.Rotation``, the same
+        convention as :func:`matrix_to_quaternion`).
     """
+    from scipy.spatial.transform import Rotation  # heavy: loaded on first use
+
     q = np.asarray(q, dtype=float)
     if q.shape != (4,):
         raise ShapeError(f"`q` must have shape (4,), got {q.shape}")
     check_finite("q", q)
-    norm = np.linalg.norm(q)
-    if norm < 1e-12:
+    if np.linalg.norm(q) < 1e-12:
         raise ParameterError(f"`q` must be a non-zero quaternion, got {q.tolist()}")
-    w, x, y, z = (q if scalar_first else np.roll(q, 1)) / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    xyzw = np.roll(q, -1) if scalar_first else q  # scipy: scalar last
+    return Rotation.from_quat(xyzw).as_matrix()
 
 
 def matrix_to_quaternion(R, *, scalar_first: bool = True) -> np.ndarray:
-    """Unit quaternion (4,) of a rotation matrix, with a non-negative scalar part."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternion (4,) of a rotation matrix, with a non-negative scalar part.
+
+    (w, x, y, z) with `scalar_first` (default), else (x, y, z, w); the inverse
+    of :func:`quaternion_to_matrix`.
+
+    Examples
+    --------
+    >>> q = matrix_to_quaternion(attitude_matrix(10.0, 20.0, 30.0))
+    >>> bool(np.allclose(quaternion_to_matrix(q), attitude_matrix(10.0, 20.0, 30.0)))
+    True
+    """
+    from scipy.spatial.transform import Rotation  # heavy: loaded on first use
 
     R = _check_rotation(R)
     x, y, z, w = Rotation.from_matrix(R).as_quat()  # scipy: scalar last

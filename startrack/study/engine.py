@@ -1,4 +1,4 @@
-"""Monte Carlo trial rendering and per-task statistics (private; see startrack.study).
+"""Monte Carlo trials and per-task statistics: rendering, ROI cuts, estimators, one task.
 
 A *task* is one block of trials of one *cell group* (sigma_psf, n_photons,
 read_noise_e). The block is rendered once and its ROIs are shared by every
@@ -11,16 +11,35 @@ which order the blocks ran.
 
 from __future__ import annotations
 
+__all__ = [
+    "CELL_NAMES",
+    "eval_setting",
+    "resolve_settings",
+    "build_estimator",
+    "check_estimators",
+    "cell_words",
+    "block_rng",
+    "render_block",
+    "extract_rois",
+    "offset_counts",
+    "error_stats",
+    "run_task",
+    "run_frame_task",
+]
+
 import ast
 import hashlib
-import inspect
 import math
 import operator
 
 import numpy as np
 
+from startrack.detector import Detector
 from startrack.errors import StartrackError, StudyError
-from startrack.psf.models import PixelGaussian
+from startrack.pipeline import process_frame
+from startrack.psf import PixelGaussian
+from startrack.registry import CENTROIDERS, get_centroider, offer_settings
+from startrack.rendering import random_stars, render
 
 #: Names a settings expression may use (values of the cell).
 CELL_NAMES = ("sigma_psf", "n_photons", "roi", "read_noise_e")
@@ -76,45 +95,29 @@ def eval_setting(expr: str, cell: dict):
     return ev(tree)
 
 
-def _factory_params(name: str):
-    from startrack.centroid import CENTROIDERS
-
-    factory = CENTROIDERS[name]
-    try:
-        sig = inspect.signature(factory)
-    except (TypeError, ValueError):
-        return set(), False
-    params = sig.parameters
-    names = list(params)
-    if names and names[0] == "rois":  # plain estimator function: no settings
-        return set(), False
-    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    return set(names), var_kw
-
-
 def resolve_settings(name: str, settings: dict, cell: dict) -> dict:
     """The estimator's settings for one cell.
 
     String values starting with ``=`` are expressions of the cell
     (:func:`eval_setting`). Settings the estimator's factory accepts among
-    ``sigma_psf``, ``roi`` and ``read_noise_e`` are filled in from the cell when
-    the user did not give them (the estimator is told the true PSF radius, ROI
-    size and read noise of the cell, as in the paper).
+    ``sigma_psf``, ``roi`` and ``read_noise_e`` (:func:`startrack.registry.offer_settings`)
+    are filled in from the cell when the user did not give them (the estimator
+    is told the true PSF radius, ROI size and read noise of the cell, as in the
+    paper).
     """
     out = {}
     for k, v in settings.items():
         out[k] = eval_setting(v, cell) if isinstance(v, str) and v.startswith("=") else v
-    params, _ = _factory_params(name)
-    for k in ("sigma_psf", "roi", "read_noise_e"):
-        if k in params and k not in out:
-            out[k] = cell[k]
+    known = {k: cell[k] for k in ("sigma_psf", "roi", "read_noise_e") if k not in out}
+    out.update(offer_settings(name, known))
     return out
 
 
 def build_estimator(name: str, settings: dict, cell: dict):
-    """Return ``(estimator, None)`` or ``(None, reason)`` when the estimator refuses the cell."""
-    from startrack.registry import get_centroider
+    """Return ``(estimator, None)`` or ``(None, reason)`` when the estimator refuses the cell.
 
+    Raises StudyError for a bad settings expression.
+    """
     try:
         s = resolve_settings(name, settings, cell)
         return get_centroider(name, **s), None
@@ -122,6 +125,37 @@ def build_estimator(name: str, settings: dict, cell: dict):
         raise
     except (StartrackError, ValueError, TypeError) as exc:
         return None, f"{type(exc).__name__}: {exc}"
+
+
+def check_estimators(cfg) -> dict:
+    """Build every estimator of a study for every cell once; return {(label, roi, sigma, Np, rn): reason}.
+
+    `cfg` is a :class:`~startrack.study.StudyConfig`. Raises StudyError for an
+    unknown name or for settings refused by every cell.
+    """
+    refused = {}
+    for spec in cfg.estimators:
+        if spec.name not in CENTROIDERS:
+            try:
+                get_centroider(spec.name)  # loads entry points; raises with the list of known names
+            except Exception as exc:
+                raise StudyError(f"estimator {spec.label!r}: {exc}") from None
+        reasons = []
+        n_cells = 0
+        for rn in cfg.read_noise_e:
+            for nph in cfg.n_photons:
+                for k in cfg.roi:
+                    for s in cfg.sigma_psf:
+                        n_cells += 1
+                        cell = {"sigma_psf": s, "n_photons": nph, "roi": k, "read_noise_e": rn}
+                        est, reason = build_estimator(spec.name, spec.settings, cell)
+                        if est is None:
+                            refused[(spec.label, k, s, nph, rn)] = reason
+                            reasons.append(reason)
+        if len(reasons) == n_cells:
+            raise StudyError(
+                f"estimator {spec.label!r} refuses its settings {spec.settings} in every cell: {reasons[0]}")
+    return refused
 
 
 def cell_words(*values) -> list:
@@ -159,7 +193,8 @@ def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e
     Returns
     -------
     img : ndarray (n, P, P)
-        Poisson(I_ij) + N(0, s_eta^2), no background (NOTES.md), float64.
+        Poisson(I_ij) + N(0, s_eta^2), no background (the paper's noise model,
+        ``docs/paper_notes.md``, "Conventions"), float64.
     u, v : ndarray (n,)
         True centre relative to the patch centre pixel, px.
     dx, dy : ndarray of int (n,)
@@ -261,7 +296,7 @@ def run_frame_task(cfg: dict, task: dict) -> dict:
     The block's `n` stars of flux Np are spread over frames of
     ``cfg["frame_stars"]`` stars each (uniform positions, a margin and a minimum
     separation so that ROIs do not overlap), rendered with
-    :func:`startrack.render.render` on a 16-bit :class:`~startrack.detector.Detector`
+    :func:`startrack.rendering.render` on a 16-bit :class:`~startrack.detector.Detector`
     (read noise s_eta, gain 1, an offset of 10 s_eta + 100 ADU so that no noise
     is clipped, no background), and processed by :func:`startrack.pipeline.process_frame`
     in acquisition mode (its own background estimate, detection, maximum
@@ -269,10 +304,6 @@ def run_frame_task(cfg: dict, task: dict) -> dict:
     counts in ``n_failed``. Python loop over frames (each frame is a full
     pipeline run).
     """
-    from startrack.detector import Detector
-    from startrack.pipeline.core import process_frame
-    from startrack.rendering.core import random_stars, render
-
     sigma, n_ph, rn = task["sigma_psf"], task["n_photons"], task["read_noise_e"]
     rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
     shape = tuple(cfg["frame_shape"])

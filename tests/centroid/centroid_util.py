@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from startrack.psf.models import PixelGaussian
+from startrack.psf import PixelGaussian
 
 
 def tracking_rois(n, n_photons, sigma_psf, k, read_noise_e=10.0, rng=0):
-    """Tracking case: centres uniform in [-1/2, 1/2], Poisson + Gaussian pixel noise (NOTES.md).
+    """Tracking case: centres uniform in [-1/2, 1/2], Poisson + Gaussian pixel noise.
+
+    The paper's noise model (``docs/paper_notes.md``, "Conventions").
 
     Returns (rois (n, k, k) float64, x0 (n,), y0 (n,)).
     """

@@ -7,7 +7,7 @@ import pytest
 
 from startrack.centroid import CENTROIDERS, estimate_with_flags, get_centroider
 from startrack.flags import BAD, Flag
-from startrack.psf.models import PixelGaussian
+from startrack.psf import PixelGaussian
 
 SIGMA = 0.8
 

@@ -10,8 +10,8 @@ from startrack import theory
 from startrack.centroid import estimate_with_flags, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.flags import Flag
-from startrack.lut.core import Lut, model_lut
-from startrack.psf.models import PixelGaussian
+from startrack.lut import Lut, model_lut
+from startrack.psf import PixelGaussian
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.5, 0.6, 0.85, 1.2, 1.5])
@@ -39,13 +39,14 @@ def test_cog_linear_matches_formula():
     xc = get_centroider("cog")(rois)
     xl = get_centroider("cog_linear", sigma_psf=0.85, roi=3)(rois)
     fcut = theory.f_cut(0.85, 3, second_order=True)
-    assert fcut == pytest.approx(-0.359, abs=5e-4)  # NOTES.md
+    assert fcut == pytest.approx(-0.359, abs=5e-4)  # docs/paper_notes.md, "Conventions" (Linear correction)
     np.testing.assert_allclose(xl, xc / (1 + fcut), rtol=1e-12)
 
 
-# Monte Carlo, tracking case (NOTES.md): RMS of the x error against theory.centroid_error.
-# 40000 trials: the relative standard error of an RMS is ~1/sqrt(2N) = 0.35%, so the 3%
-# tolerance is ~8 standard errors; NOTES.md states the analytic expressions agree to ~1% at 1e4.
+# Monte Carlo, tracking case (docs/paper_notes.md, "Conventions"): RMS of the x error against
+# theory.centroid_error. 40000 trials: the relative standard error of an RMS is ~1/sqrt(2N) = 0.35%,
+# so the 3% tolerance is ~8 standard errors; the paper's analytic expressions agree with Monte Carlo
+# to ~1% at Np 1e4 (docs/paper_notes.md, "Checks the paper itself gives").
 N_MC = 40000
 
 
@@ -133,18 +134,37 @@ def test_extrapolation_flagged_not_clipped():
     assert flags[0] & Flag.LUT_EXTRAPOLATED and not flags[1] & Flag.LUT_EXTRAPOLATED
 
 
-@pytest.mark.parametrize("sigma, k", [(0.45, 3), (0.6, 7), (1.5, 5)])
-def test_fast_inverse_equals_lut_invert(sigma, k):
-    from startrack.centroid.corrected import _FastInverse
+def _interp_extrapolate(z, xp, fp):
+    """Reference inverse: np.interp, continued linearly along the end segments (no clipping)."""
+    out = np.interp(z, xp, fp)
+    lo, hi = z < xp[0], z > xp[-1]
+    out[lo] = fp[0] + (z[lo] - xp[0]) * (fp[1] - fp[0]) / (xp[1] - xp[0])
+    out[hi] = fp[-1] + (z[hi] - xp[-1]) * (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
+    return out
 
+
+@pytest.mark.parametrize("sigma, k", [(0.45, 3), (0.6, 7), (1.5, 5)])
+def test_cog_lut_inverse_is_interpolation_with_linear_extrapolation(sigma, k):
+    # the one LUT inverse (Lut.invert, which cog_lut uses): linear between nodes, linear beyond them
     lut = model_lut("cog", PixelGaussian(sigma), k)
-    fast = _FastInverse(lut.true, lut.measured)
-    assert fast.ok
     rng = np.random.default_rng(1)
-    z = np.concatenate([rng.uniform(-k / 2 - 1, k / 2 + 1, 20000), lut.measured, [np.nan, np.inf, -np.inf]])
-    a, b = fast(z), lut.invert(z)
-    np.testing.assert_allclose(a[:-3], b[:-3], atol=1e-13, rtol=0)  # incl. nodes and extrapolation
-    assert np.isnan(a[-3])
+    z = np.concatenate([rng.uniform(-k / 2 - 1, k / 2 + 1, 20000), lut.measured])
+    np.testing.assert_allclose(lut.invert(z), _interp_extrapolate(z, lut.measured, lut.true), atol=1e-13, rtol=0)
+    np.testing.assert_array_equal(lut.invert(lut.measured), lut.true)  # nodes map exactly
+    special = lut.invert(np.array([np.nan, np.inf, -np.inf]))
+    assert np.isnan(special[0]) and special[1] == np.inf and special[2] == -np.inf
+    # cog_lut gives the same numbers: ROIs whose x CoG is zz (two pixels of the centre row, weights 1 - f and f)
+    h = k // 2
+    zz = z[np.abs(z) < h][:2000]
+    left = np.floor(zz).astype(int)
+    i = np.arange(zz.size)
+    rois = np.zeros((zz.size, k, k))
+    rois[i, h, h + left] = 1.0 - (zz - left)
+    rois[i, h, h + left + 1] = zz - left
+    xy, flags = estimate_with_flags(get_centroider("cog_lut", lut=lut), rois)
+    np.testing.assert_allclose(xy[:, 0], lut.invert(zz), atol=1e-12, rtol=0)
+    lo, hi = lut.valid_range
+    assert np.array_equal(flags & Flag.LUT_EXTRAPOLATED != 0, (zz < lo) | (zz > hi))
 
 
 def test_cog_lut_equals_lut_apply():

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from startrack.centroid import get_centroider
-from startrack.centroid.fit import fisher_matrix
 from startrack.errors import ParameterError
-from startrack.psf.models import pixel_integrated_gaussian
+from startrack.psf import pixel_integrated_gaussian
 
 SX, SY = 0.50, 0.70  # clearly elongated in y (the tetra3 frames: 0.54 x 0.64)
 
@@ -110,7 +109,8 @@ def test_fisher_matrix_pair_matches_numeric_sum():
     rng = np.random.default_rng(1)
     x0, y0 = rng.uniform(-0.5, 0.5, (2, 30))
     _, _, Jn = numeric_crlb(x0, y0, 7, SX, SY, 1e4, 5.0, 10.0)
-    J = fisher_matrix(x0, y0, np.full(30, 1e4), 5.0, 7, sigma=(SX, SY), read_noise_e=10.0)
+    est = get_centroider("mle", sigma_psf=(SX, SY), read_noise_e=10.0)
+    J = est.fisher_information(np.column_stack([x0, y0]), np.full(30, 1e4), 5.0, roi=7)
     np.testing.assert_allclose(J, Jn, rtol=1e-6, atol=1e-9)
 
 
@@ -175,7 +175,8 @@ def _errors(table, truth):
 
 
 def test_pipeline_passes_the_pair():
-    from startrack.pipeline.core import _make_estimator, process_frame
+    from startrack.pipeline import process_frame
+    from startrack.pipeline.estimators import make_estimator as _make_estimator
 
     frame, truth = _elliptical_frame()
     pair = process_frame(frame, estimator="mle", roi=5, sigma_psf=(SX, SY))
@@ -191,7 +192,8 @@ def test_pipeline_passes_the_pair():
     assert process_frame(frame, estimator="mle", roi=5, sigma_psf="auto").meta["sigma_psf"] == pytest.approx(
         np.sqrt(sx * sy), rel=1e-9)
     # estimators without an elliptical model get the geometric mean
-    assert _make_estimator("mle", sigma_psf=(SX, SY), roi=5, read_noise_e=1.0, lut=None, extra=None).sigma_psf == (SX, SY)
+    mle = _make_estimator("mle", sigma_psf=(SX, SY), roi=5, read_noise_e=1.0, lut=None, extra=None)
+    assert mle.sigma_psf == (SX, SY)
     lin = _make_estimator("cog_linear", sigma_psf=(SX, SY), roi=3, read_noise_e=1.0, lut=None, extra=None)
     assert lin.sigma_psf == pytest.approx(np.sqrt(SX * SY))
     with pytest.raises(ParameterError, match="`sigma_psf`"):
@@ -199,9 +201,10 @@ def test_pipeline_passes_the_pair():
 
 
 def test_solve_cli_parses_a_pair():
-    from startrack.commands.solve import _sigma
+    from startrack.commands.solve import SIGMA_PSF
 
-    assert _sigma("0.54,0.64") == (0.54, 0.64) and _sigma("0.6") == 0.6 and _sigma("auto") == "auto"
+    parse = SIGMA_PSF.parse
+    assert parse("0.54,0.64") == (0.54, 0.64) and parse("0.6") == 0.6 and parse("auto") == "auto"
     for bad in ("0.5,0.6,0.7", "a,b", ""):
         with pytest.raises(ParameterError, match="`--sigma-psf`"):
-            _sigma(bad)
+            parse(bad)

@@ -9,7 +9,7 @@ from centroid_util import clean_grid, tracking_rois
 from startrack.centroid import estimate_with_flags, get_centroider
 from startrack.errors import ParameterError
 from startrack.flags import Flag
-from startrack.psf.models import PixelGaussian
+from startrack.psf import PixelGaussian
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.6, 1.2])

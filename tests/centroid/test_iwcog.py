@@ -26,8 +26,9 @@ def _reference(roi, sigma_w, weight, tol, max_iter):
                 if weight == "gauss":
                     w[j, i] = np.exp(-((c[i] - x) ** 2 + (c[j] - y) ** 2) / (2 * sigma_w**2))
                 else:
-                    fx = 0.5 * (erf((c[i] - x + 0.5) / (np.sqrt(2) * sigma_w)) - erf((c[i] - x - 0.5) / (np.sqrt(2) * sigma_w)))
-                    fy = 0.5 * (erf((c[j] - y + 0.5) / (np.sqrt(2) * sigma_w)) - erf((c[j] - y - 0.5) / (np.sqrt(2) * sigma_w)))
+                    r2 = np.sqrt(2) * sigma_w
+                    fx = 0.5 * (erf((c[i] - x + 0.5) / r2) - erf((c[i] - x - 0.5) / r2))
+                    fy = 0.5 * (erf((c[j] - y + 0.5) / r2) - erf((c[j] - y - 0.5) / r2))
                     w[j, i] = fx * fy
         iw = roi * w
         xn = (iw.sum(axis=0) * c).sum() / iw.sum()

@@ -8,10 +8,9 @@ from centroid_util import clean_grid, tracking_rois
 
 from startrack import theory
 from startrack.centroid import estimate_with_flags, get_centroider
-from startrack.centroid.fit import fisher_matrix
-from startrack.errors import ParameterError
+from startrack.errors import ParameterError, ShapeError
 from startrack.flags import Flag
-from startrack.psf.models import PixelGaussian
+from startrack.psf import PixelGaussian
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.6, 1.0])
@@ -51,10 +50,49 @@ def test_reaches_crlb(n_photons, rel, background):
 def test_fisher_matches_theory_on_a_large_roi():
     # x-y block of our Fisher matrix (flux known, no background) = theory's Winick bound at (x0, y0)
     x0, y0 = np.array([0.0, 0.3, -0.45]), np.array([0.0, -0.2, 0.1])
-    J = fisher_matrix(x0, y0, np.full(3, 5e3), 0.0, 21, sigma=0.8, read_noise_e=10.0, free_b=False)
+    est = get_centroider("mle", sigma_psf=0.8, read_noise_e=10.0, background=0.0)
+    J = est.fisher_information(np.column_stack([x0, y0]), np.full(3, 5e3), roi=21)
     var_x = np.linalg.inv(J[:, :2, :2])[:, 0, 0]
     ref = theory.crlb(5e3, 0.8, 10.0, average=False, x0=x0, y0=y0)
     np.testing.assert_allclose(np.sqrt(var_x), ref, rtol=1e-6)
+
+
+def test_fisher_information_is_what_fit_inverts_for_the_crlb():
+    # the per-star bound of fit() is sqrt(diag(inv(J))) of fisher_information at the estimate, masked pixels left out;
+    # 1200 stars: several blocks of the model's Fisher computation, each star as if alone
+    rois, _, _ = tracking_rois(1200, 3e3, 0.6, 7, rng=8)
+    mask = np.zeros(rois.shape, dtype=bool)
+    mask[::7, 0, :] = True
+    est = get_centroider("mle", sigma_psf=0.6, read_noise_e=10.0)
+    r = est.fit(rois, mask)
+    ok = np.isfinite(r["xy"]).all(axis=1)
+    assert ok.mean() > 0.99
+    J = est.fisher_information(r["xy"][ok], r["flux"][ok], r["background"][ok], roi=7, mask=mask[ok])
+    assert J.shape == (ok.sum(), 4, 4)
+    cov = np.linalg.inv(J)
+    np.testing.assert_allclose(np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1]], 1)), r["crlb"][ok], rtol=1e-12)
+    alone = est.fisher_information(r["xy"][ok][-3:], r["flux"][ok][-3:], r["background"][ok][-3:], roi=7,
+                                   mask=mask[ok][-3:])
+    np.testing.assert_allclose(alone, J[-3:], rtol=1e-13)
+    # a masked pixel carries no information
+    full = est.fisher_information(r["xy"][:1], r["flux"][:1], r["background"][:1], roi=7)
+    assert full[0, 0, 0] > J[0, 0, 0]
+
+
+def test_fisher_information_bad_input():
+    est = get_centroider("mle", sigma_psf=0.6)
+    with pytest.raises(ParameterError, match="background"):
+        est.fisher_information([[0.0, 0.0]], [1e3], roi=7)  # the background is a fitted parameter: give it
+    with pytest.raises(ShapeError, match="xy"):
+        est.fisher_information([0.0, 0.0], [1e3], 0.0, roi=7)
+    with pytest.raises(ShapeError, match="mask"):
+        est.fisher_information([[0.0, 0.0]], [1e3], 0.0, roi=7, mask=np.zeros((1, 5, 5), dtype=bool))
+    with pytest.raises(ParameterError, match="roi"):
+        est.fisher_information([[0.0, 0.0]], [1e3], 0.0, roi=4)
+    fixed = get_centroider("mle", sigma_psf=0.6, background=2.0)
+    np.testing.assert_array_equal(fixed.fisher_information([[0.1, 0.2]], [1e3], roi=5),
+                                  fixed.fisher_information([[0.1, 0.2]], [1e3], 2.0, roi=5))
+    assert fixed.fisher_information([[0.1, 0.2]], [1e3], roi=5).shape == (1, 3, 3)
 
 
 def test_per_star_crlb_predicts_the_scatter():
@@ -101,7 +139,8 @@ def test_not_converged_is_nan_and_flagged():
 @pytest.mark.parametrize(
     "settings, param",
     [({"sigma_psf": 0.0}, "sigma_psf"), ({"sigma_psf": -0.6}, "sigma_psf"),
-     ({"sigma_psf": 0.6, "read_noise_e": -1.0}, "read_noise_e"), ({"sigma_psf": 0.6, "background": "fit"}, "background"),
+     ({"sigma_psf": 0.6, "read_noise_e": -1.0}, "read_noise_e"),
+     ({"sigma_psf": 0.6, "background": "fit"}, "background"),
      ({"sigma_psf": 0.6, "tol": 0.0}, "tol"), ({"sigma_psf": 0.6, "max_iter": 0.5}, "max_iter")],
 )
 def test_bad_settings(settings, param):

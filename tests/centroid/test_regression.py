@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from centroid_util import tracking_rois
 
-from startrack.centroid import estimate_with_flags, get_centroider
-from startrack.centroid.regression import GaussRegression
+from startrack.centroid import GaussRegression, estimate_with_flags, get_centroider
 from startrack.errors import ParameterError
 from startrack.flags import Flag
 

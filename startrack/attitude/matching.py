@@ -1,0 +1,132 @@
+"""Matching catalogue stars to detections: prediction on the frame, one-to-one matching, false-match probability.
+
+Under a wrong attitude hypothesis each of the n predicted stars finds a
+detection within the match radius r by chance with probability
+p = 1 - exp(-rho pi r^2) (rho the detection density per pixel), so the chance
+of k or more matches is the binomial tail P(X >= k; n, p); times the number
+of hypotheses tested (a Bonferroni bound) it is the false-match probability
+of :func:`false_match_probability`.
+"""
+
+from __future__ import annotations
+
+__all__ = ["predict_stars", "match_stars", "false_match_probability", "check_detections"]
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from startrack.attitude.reference import ReferenceStars
+from startrack.camera import Camera
+from startrack.errors import ShapeError
+
+
+def predict_stars(stars: ReferenceStars, R, camera: Camera, margin: float = 0.0):
+    """Catalogue stars that land on the frame under attitude `R` through `camera`.
+
+    Parameters
+    ----------
+    stars : ReferenceStars
+        The catalogue.
+    R : ndarray (3, 3)
+        Attitude matrix, ``v_cam = R @ v_icrs``.
+    camera : Camera
+        The camera (its frame shape and distortion included).
+    margin : float, optional
+        Pixels a position must be inside the frame edge.
+
+    Returns
+    -------
+    rows : ndarray of int64
+        Rows of `stars` on the frame.
+    xy : ndarray (len(rows), 2)
+        Their (x, y) pixel positions.
+    """
+    radius = camera.half_diagonal() * 1.02 + 1e-3
+    idx = np.asarray(stars.tree.query_ball_point(R[2], 2.0 * np.sin(radius / 2.0)), dtype=np.int64)
+    if len(idx) == 0:
+        return idx, np.zeros((0, 2))
+    xy = camera.vectors_to_pixels(stars.vectors[idx] @ R.T)
+    on = camera.contains(xy, margin)
+    return idx[on], xy[on]
+
+
+def match_stars(pred_xy, det_xy, radius_px: float, *, det_tree=None):
+    """One-to-one nearest-neighbour matching of predicted to detected positions.
+
+    Parameters
+    ----------
+    pred_xy : array_like (m, 2)
+        Predicted (x, y), pixels.
+    det_xy : array_like (n, 2)
+        Detected (x, y), pixels (finite).
+    radius_px : float
+        Largest distance of a match, pixels.
+    det_tree : cKDTree, optional
+        A tree on `det_xy`, if one exists already.
+
+    Returns
+    -------
+    pred_index, det_index : ndarray of int64
+        Matched pairs. Each detection is used once, by its closest prediction.
+    distance : ndarray
+        Their distances, pixels.
+    """
+    pred_xy = np.asarray(pred_xy, dtype=float).reshape(-1, 2)
+    e = np.zeros(0, dtype=np.int64)
+    if len(pred_xy) == 0 or len(det_xy) == 0:
+        return e, e, np.zeros(0)
+    tree = cKDTree(det_xy) if det_tree is None else det_tree
+    d, j = tree.query(pred_xy, k=1, distance_upper_bound=radius_px)
+    ok = np.isfinite(d)
+    pi, dj, dd = np.flatnonzero(ok), j[ok].astype(np.int64), d[ok]
+    order = np.argsort(dd, kind="stable")
+    pi, dj, dd = pi[order], dj[order], dd[order]
+    _, first = np.unique(dj, return_index=True)
+    first = np.sort(first)
+    return pi[first], dj[first], dd[first]
+
+
+def false_match_probability(n_matched: int, n_predicted: int, n_detections: int, area_px: float,
+                            radius_px: float, *, n_fixed: int = 0, n_trials: int = 1) -> float:
+    """Probability that a wrong attitude hypothesis matches this many stars by chance.
+
+    Parameters
+    ----------
+    n_matched, n_predicted : int
+        Catalogue stars matched / predicted on the frame.
+    n_detections : int
+        Detections on the frame.
+    area_px : float
+        Frame area, pixels^2.
+    radius_px : float
+        Match radius, pixels.
+    n_fixed : int, optional
+        Stars matched by construction (the hypothesis' own triangle: 3).
+    n_trials : int, optional
+        Hypotheses tested (Bonferroni factor).
+
+    Returns
+    -------
+    float
+        min(1, n_trials * P(X >= n_matched - n_fixed)), X ~ Binomial(n_predicted - n_fixed, p),
+        p = 1 - exp(-rho pi r^2), rho = n_detections / area_px.
+    """
+    from scipy.stats import binom
+
+    k = int(n_matched) - int(n_fixed)
+    n = int(n_predicted) - int(n_fixed)
+    if k <= 0:
+        return 1.0
+    p = -np.expm1(-n_detections / area_px * np.pi * radius_px**2)
+    tail = float(binom.sf(k - 1, max(n, k), min(p, 1.0)))
+    return float(min(1.0, n_trials * tail))
+
+
+def check_detections(xy) -> np.ndarray:
+    """Detections `xy` as a float (n, 2) array of (x, y) (an empty sequence gives (0, 2)); ShapeError otherwise."""
+    xy = np.asarray(xy, dtype=float)
+    if xy.ndim == 1 and xy.size == 0:
+        xy = xy.reshape(0, 2)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ShapeError(f"`xy` must have shape (n, 2) with (x, y) columns, got {xy.shape}")
+    return xy

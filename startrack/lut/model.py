@@ -1,0 +1,131 @@
+"""The model LUT: an estimator on noise-free ROIs over a fine grid of sub-pixel phases (paper Eqs. 24, 27)."""
+
+from __future__ import annotations
+
+__all__ = ["model_lut"]
+
+import numpy as np
+
+from startrack._validate import check_odd_roi, check_positive
+from startrack.errors import CalibrationError, ParameterError
+from startrack.lut.provenance import estimator_name, provenance, settings_meta
+from startrack.lut.table import Lut, first_not_increasing
+from startrack.registry import get_centroider
+
+
+def model_lut(
+    estimator="cog",
+    psf=None,
+    roi: int = 3,
+    *,
+    n_nodes: int = 2001,
+    flux_e: float = 1.0,
+    n_y_phases: int = 1,
+    half_range: float | None = None,
+    **settings,
+) -> Lut:
+    """LUT from the model: the estimator on noise-free ROIs over a grid of phases (Eq. 24, 27).
+
+    Parameters
+    ----------
+    estimator : str or callable
+        A registered estimator name (default ``"cog"``, the paper's Eq. 24;
+        also ``"iwcog"``, ``"cog_threshold"``, ... with their settings),
+        resolved by :func:`startrack.registry.get_centroider`; or any
+        estimator callable ``est(rois) -> (n, 2)`` (then no `settings`). The
+        LUT records the name, or the callable's ``name`` (else ``__name__``).
+    psf : PSF
+        A pixel-integrated PSF (e.g. ``PixelGaussian(0.6)``).
+    roi : int
+        ROI size k (odd, >= 3).
+    n_nodes : int
+        Table nodes over x0 in [-half_range, half_range].
+    flux_e : float
+        Star flux in electrons: the noise-free ROI is ``flux_e * psf.stamp``.
+        Scale-invariant estimators (CoG, IWCoG) do not depend on it. A
+        thresholded CoG does: its threshold is in electrons (e.g. 3 x read
+        noise), so its S-curve is that of a star of `flux_e` electrons; pass
+        the flux of the stars the LUT will correct (one LUT per flux class).
+    n_y_phases : int
+        For estimators whose x estimate depends on y0 (a thresholded CoG is
+        not separable): average the x estimate over this many y0 phases at
+        the midpoints of equal parts of [-1/2, 1/2]. 1 (default) uses y0 = 0,
+        exact for separable estimators (CoG, IWCoG).
+    half_range : float, optional
+        Half width of the node range in pixels; default k/2, the
+        whole ROI (``docs/paper_notes.md``, "Conventions").
+    **settings
+        Settings of a named estimator (``get_centroider(estimator, **settings)``).
+
+    Returns
+    -------
+    Lut
+        ``meta["method"] == "model"``.
+
+    Raises
+    ------
+    CalibrationError
+        The table is not invertible (the message says between which true
+        offsets; e.g. a thresholded CoG far from the centre, where all but
+        one pixel fall below the threshold), or the estimator returns NaN on
+        noise-free ROIs.
+    ParameterError
+        An unknown estimator name or bad settings for it, settings with a
+        callable, a ROI size that is not odd >= 3, `n_nodes` < 3 or
+        `n_y_phases` < 1.
+
+    Notes
+    -----
+    For the CoG and a Gaussian PSF f_lu is strictly increasing for every
+    sigma_psf, but its smallest slope falls fast below sigma_psf ~ 0.4
+    (0.08 at 0.43, 9e-4 at 0.25, 1e-9 at 0.15 for 3x3), and with it the
+    noise amplification of the correction grows (F_broad, Eq. 41). The
+    paper's criterion (delta_tot monotonic on [-1/2, 1/2], sigma_psf >=
+    ~0.425) is enforced by ``cog_lut``, not here.
+    """
+    roi = check_odd_roi("roi", roi, minimum=3)
+    if psf is None:
+        raise CalibrationError("`psf` is required to build a model LUT")
+    check_positive("flux_e", flux_e)
+    n_nodes = int(n_nodes)
+    if n_nodes < 3:
+        raise ParameterError(f"`n_nodes` must be an integer >= 3, got {n_nodes!r}")
+    n_y = int(n_y_phases)
+    if n_y < 1:
+        raise ParameterError(f"`n_y_phases` must be an integer >= 1, got {n_y_phases!r}")
+    h = roi / 2 if half_range is None else float(check_positive("half_range", half_range))
+    x0 = np.linspace(-h, h, n_nodes)
+    y0 = (np.arange(n_y) + 0.5) / n_y - 0.5 if n_y > 1 else np.zeros(1)
+    est = get_centroider(estimator, **settings)
+    xs, ys = np.meshgrid(x0, y0, indexing="ij")  # (n_nodes, n_y)
+    stamps = flux_e * psf.stamp(xs.ravel(), ys.ravel(), roi)
+    xm = np.asarray(est(stamps), dtype=float)[:, 0].reshape(n_nodes, n_y)
+    name = estimator_name(estimator)
+    if not np.all(np.isfinite(xm)):
+        bad = x0[~np.isfinite(xm).all(axis=1)]
+        raise CalibrationError(
+            f"estimator {name!r} returned NaN on noise-free ROIs for true offsets {bad.min():.4g} to "
+            f"{bad.max():.4g} px; "
+            "cannot build a model LUT there (reduce `half_range`, or raise `flux_e` for a thresholded estimator)"
+        )
+    xm = xm.mean(axis=1)
+    meta = {
+        "psf": psf.describe(),
+        "method": "model",
+        "n_samples": n_nodes,
+        "settings": settings_meta(
+            dict(settings, n_nodes=n_nodes, flux_e=float(flux_e), n_y_phases=n_y, half_range=float(h))
+        ),
+        **provenance(),
+    }
+    i = first_not_increasing(xm)
+    if i is not None:
+        raise CalibrationError(
+            f"the model LUT of {name!r} for {psf.describe()} in a {roi}x{roi} ROI is not invertible: the measured "
+            f"offset does not increase between true offsets {x0[i]:.4g} and {x0[i + 1]:.4g} px "
+            f"({xm[i]:.6g} -> {xm[i + 1]:.6g})"
+            + ("; the S-curve is flat to rounding there (sigma_psf too small for this ROI)" if name == "cog" else
+               "; a smaller `half_range` (the centre pixel is [-0.5, 0.5]) or, for a thresholded estimator, a larger "
+               "`flux_e` may help")
+        )
+    return Lut(x0, xm, name, roi, meta)

@@ -1,0 +1,423 @@
+"""The stages of the frame pipeline, each a named function.
+
+1. :func:`prepare_frame`: a 2-D real frame (colour becomes grey, bool uint8),
+   with :func:`check_predicted` and :func:`check_mask` for the per-frame inputs;
+2. :func:`measure_background`: background and noise, global or local
+   (:mod:`startrack.acquire`), NaN/inf and masked pixels left out;
+3. :func:`find_centres`: the maximum search (acquisition) or the pixels that
+   hold predicted positions (tracking);
+4. :func:`cut_rois`: the ``(n, k, k)`` ROI batch in electrons above
+   background and its mask, with the EDGE, SATURATED, HOT_PIXEL and BLENDED flags;
+5. :func:`centroid_rois`: any registered estimator on the batch
+   (:func:`startrack.pipeline.estimators.make_estimator`);
+6. photometry (:func:`startrack.pipeline.photometry.photometry`);
+7. :func:`camera_columns`: angles and unit vectors with a camera.
+
+:func:`find_stars` runs stages 1 to 3 and :func:`measure_stars` stages 4 to 6;
+:func:`startrack.pipeline.process_frame` fits the PSF width between the two
+for ``sigma_psf="auto"`` and adds the camera and truth columns.
+
+Units: positions (x, y) in pixels (column, row; 0-based, integers at pixel
+centres); frame values in ADU; ROIs and fluxes in electrons above background.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "StageClock",
+    "Detections",
+    "RoiBatch",
+    "prepare_frame",
+    "check_predicted",
+    "check_mask",
+    "check_frame_fits_roi",
+    "bad_pixels",
+    "typical",
+    "measure_background",
+    "find_centres",
+    "cut_rois",
+    "centroid_rois",
+    "camera_columns",
+    "find_stars",
+    "measure_stars",
+    "detect_stars",
+]
+
+import logging
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from startrack.acquire import (
+    as_search_frame,
+    blend_flags,
+    default_saturation,
+    estimate_background,
+    extract_rois,
+    find_maxima,
+    hot_pixel_flags,
+    saturation_flags,
+    threshold_level,
+    tracking_centres,
+)
+from startrack.centroid import estimate_with_flags
+from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack.io import to_grey
+from startrack.pipeline.estimators import make_estimator, resolve_lut, round_sigma
+from startrack.pipeline.photometry import photometry
+from startrack.pipeline.star_table import empty_star_table, star_table
+from startrack.table import Table
+
+log = logging.getLogger(__name__)
+
+
+class StageClock:
+    """Wall-clock time of each stage, ms (a star table's ``meta["timings_ms"]``)."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+        self.ms = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        """Time the ``with`` block as stage `name`."""
+        t0 = time.perf_counter()
+        yield
+        self.ms[name] = (time.perf_counter() - t0) * 1e3
+
+    def timings(self) -> dict:
+        """The stage times so far and ``total``, the time since the clock started, ms."""
+        return dict(self.ms, total=(time.perf_counter() - self.start) * 1e3)
+
+
+@dataclass
+class Detections:
+    """What stages 1 to 3 found on a frame: the ROI centres and what the later stages need.
+
+    Attributes
+    ----------
+    frame : ndarray (H, W)
+        The frame as the stages use it (grey, real-valued), ADU; never written.
+    meta : dict
+        The star table's meta so far.
+    empty : bool
+        True when there is nothing to measure (an empty frame, no usable
+        pixel, or no ROI centre): the star table has no rows.
+    bad : ndarray of bool (H, W) or None
+        NaN/inf and masked pixels.
+    background : Background or None
+    saturation : float or None
+        Saturation level, ADU.
+    x, y : ndarray of int64 (n,)
+        ROI centre pixels.
+    pred_index : ndarray of int64 (n,) or None
+        Tracking: the row of the prediction each ROI belongs to.
+    noise_e, read_noise_e : float
+        Background noise and the noise offered to the estimators, e- RMS.
+    """
+
+    frame: np.ndarray
+    meta: dict
+    empty: bool = True
+    bad: np.ndarray | None = None
+    background: object = None
+    saturation: float | None = None
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pred_index: np.ndarray | None = None
+    noise_e: float = float("nan")
+    read_noise_e: float = float("nan")
+
+
+@dataclass
+class RoiBatch:
+    """The ROIs of stage 4.
+
+    Attributes
+    ----------
+    rois_e : ndarray of float64 (n, k, k)
+        Electrons above background.
+    mask : ndarray of bool (n, k, k)
+        Pixels outside the frame, NaN/inf or masked.
+    kept : ndarray of bool (n, k, k)
+        Pixels that count: not in `mask` and finite.
+    flags : ndarray of int64 (n,)
+        EDGE, SATURATED, HOT_PIXEL, BLENDED bits.
+    """
+
+    rois_e: np.ndarray
+    mask: np.ndarray
+    kept: np.ndarray
+    flags: np.ndarray
+
+
+# -- stage 1: the frame and the per-frame inputs ------------------------------------------------
+def prepare_frame(frame):
+    """A 2-D real frame and the dtype it came with.
+
+    RGB(A) images become grey by :func:`startrack.io.to_grey` (mean of R, G,
+    B); bool frames become uint8. Never a copy of a 2-D real frame.
+
+    Raises
+    ------
+    FrameError
+        Not 2-D or RGB/RGBA, or not real-valued.
+    """
+    arr = np.asarray(frame)
+    orig_dtype = arr.dtype
+    if arr.ndim == 3 and arr.shape[2] in (1, 3, 4):
+        arr = to_grey(arr)
+    if arr.ndim != 2:
+        raise FrameError(
+            f"`frame` must be 2-D, or an RGB/RGBA image (H, W, 3|4) that becomes grey; got shape {arr.shape}"
+        )
+    if arr.dtype == np.bool_:
+        arr = arr.astype(np.uint8)
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise FrameError(f"`frame` must hold real numbers (integer or float), got dtype {arr.dtype}")
+    return arr, orig_dtype
+
+
+def check_predicted(mode: str, predicted):
+    """The predicted (x, y) positions for tracking (a Table gives its x, y); ParameterError without them."""
+    if mode != "tracking":
+        return predicted
+    if predicted is None:
+        raise ParameterError("`predicted` positions are required in mode='tracking', got None")
+    if isinstance(predicted, Table):
+        predicted = predicted.xy()
+    return predicted
+
+
+def check_frame_fits_roi(frame, roi: int):
+    """FrameError unless the frame is at least ``roi x roi``."""
+    h, w = frame.shape
+    if h < roi or w < roi:
+        raise FrameError(f"`frame` of shape {frame.shape} is smaller than the {roi}x{roi} ROI (`roi`={roi})")
+
+
+def check_mask(mask, shape):
+    """The user's mask as bool (True: ignore the pixel), or None; ShapeError unless it has the frame's shape."""
+    if mask is None:
+        return None
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != shape:
+        raise ShapeError(f"`mask` must have the frame's shape {shape}, got {mask.shape}")
+    return mask
+
+
+def bad_pixels(frame, mask):
+    """Pixels to leave out: NaN/inf of a float frame, or `mask`; None when there are none."""
+    bad = None
+    if np.issubdtype(frame.dtype, np.floating):
+        fin = np.isfinite(frame)
+        if not fin.all():
+            bad = ~fin
+    if mask is not None:
+        bad = mask if bad is None else (bad | mask)
+    return bad
+
+
+def typical(value) -> float:
+    """A scalar, or the median of a map on a 16-px grid (cheap; for the table's meta)."""
+    if np.ndim(value) == 0:
+        return float(value)
+    return float(np.median(np.asarray(value)[8::16, 8::16]))
+
+
+# -- stages 2 and 3: background, ROI centres ------------------------------------------------------
+def measure_background(frame, settings, bad):
+    """Background level and noise (:func:`startrack.acquire.estimate_background`), `bad` pixels left out."""
+    return estimate_background(frame, settings.background, mask=bad, **(settings.background_options or {}))
+
+
+def find_centres(frame, background, bad, level, settings, predicted):
+    """ROI centre pixels: maxima above `level` (acquisition) or the pixels holding `predicted` (tracking).
+
+    For the search, bad pixels take the background level (in a copy; the
+    frame is never written).
+
+    Returns
+    -------
+    x, y : ndarray of int64 (n,)
+    pred_index : ndarray of int64 (n,) or None
+        Tracking: ``arange(n)``, the row of each prediction.
+    """
+    if settings.mode == "tracking":
+        x, y = tracking_centres(predicted)
+        return x, y, np.arange(len(x))
+    search = frame
+    if bad is not None:
+        search = as_search_frame(frame, copy=True)
+        level_bg = background.level
+        search[bad] = level_bg if np.ndim(level_bg) == 0 else np.asarray(level_bg)[bad]
+    peaks = find_maxima(search, level, radius=settings.search_radius, edge_margin=settings.edge_margin)
+    return peaks.x, peaks.y, None
+
+
+def find_stars(frame, settings, *, predicted=None, mask=None, clock=None) -> Detections:
+    """Stages 1 to 3: checks, background and noise, ROI centres.
+
+    Parameters
+    ----------
+    frame : ndarray (H, W) or (H, W, 3|4)
+        The frame, ADU.
+    settings : PipelineSettings
+    predicted : ndarray (n, 2) or Table, optional
+        Predicted (x, y) for tracking, px.
+    mask : ndarray of bool (H, W), optional
+        True where a pixel must be ignored.
+    clock : StageClock, optional
+        Records the ``background`` and ``search`` times.
+
+    Returns
+    -------
+    Detections
+        ``empty`` when the frame has no pixels, no usable pixel, or no ROI
+        centre (then ``meta`` holds what was measured so far).
+    """
+    clock = StageClock() if clock is None else clock
+    frame, orig_dtype = prepare_frame(frame)
+    meta = settings.frame_meta(frame.shape)
+    predicted = check_predicted(settings.mode, predicted)
+    if frame.size == 0:
+        return Detections(frame, meta)
+    check_frame_fits_roi(frame, settings.roi)
+    mask = check_mask(mask, frame.shape)
+    saturation = default_saturation(orig_dtype) if settings.saturation is None else settings.saturation
+    meta["saturation_adu"] = saturation
+
+    with clock.stage("background"):
+        bad = bad_pixels(frame, mask)
+        bg = measure_background(frame, settings, bad)
+    noise_e = bg.noise * settings.gain_e_per_adu
+    meta.update({"noise_adu": float(bg.noise), "noise_e": float(noise_e),
+                 "n_bad_pixels": int(np.count_nonzero(bad)) if bad is not None else 0})
+    meta["background_adu"] = typical(bg.level)
+    if not np.isfinite(bg.noise) or not np.all(np.isfinite(meta["background_adu"])):
+        log.info("frame has no usable pixels: empty star table")
+        return Detections(frame, meta)
+    read_noise_e = settings.read_noise_e if settings.read_noise_e is not None else float(noise_e)
+    meta["read_noise_e"] = read_noise_e
+    meta["sigma_psf"] = settings.sigma_psf
+
+    with clock.stage("search"):
+        level = threshold_level(bg, settings.threshold)
+        meta["threshold_adu"] = typical(level)
+        x, y, pred_index = find_centres(frame, bg, bad, level, settings, predicted)
+    meta["n_candidates"] = int(len(x))
+    return Detections(frame, meta, empty=len(x) == 0, bad=bad, background=bg, saturation=saturation, x=x, y=y,
+                      pred_index=pred_index, noise_e=noise_e, read_noise_e=read_noise_e)
+
+
+# -- stages 4 and 5: ROIs and centroids -----------------------------------------------------------
+def cut_rois(found: Detections, settings) -> RoiBatch:
+    """The ROI batch around the centres, in electrons above background, with its flags.
+
+    EDGE (cut by the frame edge), SATURATED (a pixel at or above the
+    saturation level), HOT_PIXEL (a lone spike) and, in acquisition, BLENDED
+    (another centre inside the ROI). Pixels off the frame and bad pixels go
+    into the batch's mask; the centroid stage flags MASKED from it.
+    """
+    cx, cy, roi, bg, bad = found.x, found.y, settings.roi, found.background, found.bad
+    rois_adu, outside, _, flags = extract_rois(found.frame, cx, cy, roi)
+    if np.ndim(bg.level) == 0:
+        rois_e = rois_adu.astype(np.float64)
+        rois_e -= bg.level
+    else:
+        rois_e = rois_adu.astype(np.float64) - extract_rois(bg.level, cx, cy, roi)[0]
+    if settings.gain_e_per_adu != 1.0:
+        rois_e *= settings.gain_e_per_adu
+    roi_mask = outside
+    if bad is not None:
+        roi_mask = roi_mask | extract_rois(bad, cx, cy, roi)[0]
+    flags = flags | saturation_flags(rois_adu, found.saturation, outside)
+    kept = ~roi_mask & np.isfinite(rois_e)
+    rois_k = np.where(kept, rois_e, np.nan) if not kept.all() else rois_e
+    flags = flags | hot_pixel_flags(rois_k, settings.hot_fraction)
+    if settings.mode == "acquisition":
+        flags = flags | blend_flags(cx, cy, roi)
+    return RoiBatch(rois_e, roi_mask, kept, flags)
+
+
+def centroid_rois(estimator, batch: RoiBatch):
+    """Offsets (n, 2) of each star from its ROI centre, px, and the estimator's flag bits (n,) int64 (MASKED ...)."""
+    mask = batch.mask if batch.mask.any() else None
+    off, eflags = estimate_with_flags(estimator, batch.rois_e, mask)
+    return np.asarray(off, dtype=np.float64), np.asarray(eflags, dtype=np.int64)
+
+
+def measure_stars(found: Detections, settings, sigma_psf, clock=None) -> dict:
+    """Stages 4 to 6: ROIs and flags, centroids, photometry; the star table's columns (unsorted).
+
+    Parameters
+    ----------
+    found : Detections
+        From :func:`find_stars` (not empty).
+    settings : PipelineSettings
+    sigma_psf : float, (float, float) or None
+        The PSF radius for the estimator and the flux, px (already resolved:
+        not "auto").
+    clock : StageClock, optional
+        Records the ``rois``, ``centroid`` and ``photometry`` times.
+
+    Returns
+    -------
+    dict
+        The columns of :data:`~startrack.pipeline.STAR_COLUMNS`, and
+        ``pred_index`` in tracking.
+    """
+    clock = StageClock() if clock is None else clock
+    with clock.stage("rois"):
+        batch = cut_rois(found, settings)
+    with clock.stage("centroid"):
+        lut = resolve_lut(settings.lut, round_sigma(sigma_psf))
+        est = make_estimator(settings.estimator, sigma_psf=sigma_psf, roi=settings.roi,
+                             read_noise_e=found.read_noise_e, lut=lut, extra=settings.estimator_settings)
+        off, eflags = centroid_rois(est, batch)
+        flags = batch.flags | eflags
+        x = found.x + off[:, 0]
+        y = found.y + off[:, 1]
+    with clock.stage("photometry"):
+        phot = photometry(batch.rois_e, batch.kept, off, flags, found.noise_e, sigma_psf, settings.roi)
+    cols = {
+        "x": x,
+        "y": y,
+        "flux_e": phot["flux_e"],
+        "peak": phot["peak"],
+        "snr": phot["snr"],
+        "roi_sum_e": phot["roi_sum_e"],
+        "roi_x": found.x.astype(np.int64),
+        "roi_y": found.y.astype(np.int64),
+        "flags": flags.astype(np.int64),
+    }
+    if found.pred_index is not None:
+        cols["pred_index"] = found.pred_index
+    return cols
+
+
+# -- stage 7: angles ----------------------------------------------------------------------------
+def camera_columns(camera, x, y) -> dict:
+    """Angles ``phi_x``, ``phi_y`` (rad) and unit vectors ``ux``, ``uy``, ``uz`` of pixels (none without a camera)."""
+    if camera is None:
+        return {}
+    xy = np.stack([x, y], axis=1)
+    phi = camera.pixels_to_angles(xy)
+    u = camera.pixels_to_vectors(xy)
+    return {"phi_x": phi[:, 0], "phi_y": phi[:, 1], "ux": u[:, 0], "uy": u[:, 1], "uz": u[:, 2]}
+
+
+def detect_stars(frame, settings) -> Table:
+    """The star table of a frame without camera, truth or fitted PSF width: :func:`find_stars`, :func:`measure_stars`.
+
+    `settings.sigma_psf` must not be "auto" (ParameterError); this is what
+    :func:`startrack.pipeline.estimate_sigma` detects its stars with.
+    """
+    if isinstance(settings.sigma_psf, str):
+        raise ParameterError("`sigma_psf`='auto' needs the frame's PSF fit: use process_frame")
+    found = find_stars(frame, settings)
+    if found.empty:
+        return empty_star_table(settings, None, found.meta)
+    return star_table(measure_stars(found, settings, settings.sigma_psf), found.meta)

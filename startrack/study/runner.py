@@ -1,0 +1,244 @@
+"""Running a study: the output folder (configuration, one line per finished task, resume), the results.
+
+:func:`run_study` validates the configuration and the estimators, skips the
+tasks already finished in the output folder, runs the rest on a scheduler
+(:mod:`startrack.study.schedulers`), appends each finished task to
+``tasks.jsonl`` as it completes, and sums everything into the results table
+(:func:`startrack.study.aggregate.aggregate`). A study started again on the
+same folder resumes; a folder holding another configuration is refused.
+"""
+
+from __future__ import annotations
+
+__all__ = ["StudyResult", "run_study", "load_study", "simulate_errors"]
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from startrack.errors import StudyError
+from startrack.study.aggregate import aggregate
+from startrack.study.config import StudyConfig, task_id
+from startrack.study.engine import block_rng, build_estimator, check_estimators, extract_rois, render_block
+from startrack.study.minima import find_minima
+from startrack.study.schedulers import SCHEDULERS, run_dask, run_local
+from startrack.table import Table, atomic_write_text
+
+
+@dataclass
+class StudyResult:
+    """Results of a study.
+
+    Attributes
+    ----------
+    table : Table
+        One row per (estimator, roi, sigma_psf, n_photons, read_noise_e); see
+        :func:`run_study` for the columns.
+    config : StudyConfig
+    complete : bool
+        False when the run stopped early (``max_tasks``); the table then holds
+        the trials finished so far.
+    n_tasks_run : int
+        Tasks computed in this call (not read back from the folder).
+    wall_s : float
+        Wall time of this call, s.
+    """
+
+    table: Table
+    config: StudyConfig
+    complete: bool
+    n_tasks_run: int = 0
+    wall_s: float = 0.0
+
+    def minima(self, **kw) -> Table:
+        """:func:`~startrack.study.find_minima` of the table (keywords passed on)."""
+        return find_minima(self.table, **kw)
+
+
+def run_study(config, out_dir=None, *, scheduler: str = "local", address=None, n_workers=None,
+              processes: bool = True, connect_timeout: float = 3.0, progress: bool = False,
+              max_tasks=None, callback=None) -> StudyResult:
+    """Run (or resume) a study and return its results table.
+
+    Parameters
+    ----------
+    config : StudyConfig or dict
+    out_dir : path, optional
+        Folder for config.json, tasks.jsonl (one line per finished task,
+        written as it completes), results.csv and minima.csv. A folder with
+        another configuration is refused. Without it nothing is written.
+    scheduler : {"local", "dask"}
+        "local" runs the tasks in this process; "dask" on dask.distributed: a
+        LocalCluster of `n_workers` (default 2) processes (threads with
+        ``processes=False``), or the cluster at `address`.
+    connect_timeout : float
+        Seconds to wait for the scheduler at `address` before StudyError.
+    progress : bool
+        Show a tqdm progress bar (off by default; the CLI turns it on).
+    max_tasks : int, optional
+        Stop after computing this many tasks (the result is then incomplete;
+        run again to resume).
+    callback : callable, optional
+        ``callback(n_done, n_total)`` after each task is written; an exception
+        it raises stops the study (finished tasks stay written).
+
+    Returns
+    -------
+    StudyResult
+        ``table`` columns: scenario, estimator (label), name, roi, sigma_psf,
+        n_photons, read_noise_e, n_trials, n_failed, rms_x, rms_x_se, sigma_n,
+        sigma_n_se, bias_x, bias_x_se, frac_offset_1, frac_offset_2,
+        frac_offset_gt2, theory_error, theory_sigma_n, crlb, crlb_n, reason.
+        rms_x_se is the delta-method Monte Carlo standard error
+        sqrt(var(e^2)/N) / (2 rms).
+
+    Raises
+    ------
+    StudyError
+        Bad configuration, unknown estimator, settings refused in every cell,
+        an unreachable Dask address, or an output folder of another study.
+    """
+    cfg = config if isinstance(config, StudyConfig) else StudyConfig.from_dict(config)
+    if scheduler not in SCHEDULERS:
+        raise StudyError(f"`scheduler` must be 'local' or 'dask', got {scheduler!r}")
+    if max_tasks is not None and (not isinstance(max_tasks, (int, np.integer)) or max_tasks < 0):
+        raise StudyError(f"`max_tasks` must be an integer >= 0, got {max_tasks!r}")
+    t0 = time.perf_counter()
+    refused = check_estimators(cfg)
+    all_tasks = cfg.tasks()
+    done = _prepare_out(out_dir, cfg) if out_dir is not None else {}
+    todo = [t for t in all_tasks if task_id(t) not in done]
+    cfgd = cfg.to_dict()
+    state = {"n": 0}
+    tpath = Path(out_dir) / "tasks.jsonl" if out_dir is not None else None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(all_tasks), initial=len(all_tasks) - len(todo), unit="task", desc="study")
+
+    def on_done(t, res):
+        tid = task_id(t)
+        done[tid] = res
+        if tpath is not None:
+            with open(tpath, "a") as fh:
+                fh.write(json.dumps({"id": tid, "result": res}) + "\n")
+                fh.flush()
+        state["n"] += 1
+        if bar is not None:
+            bar.update(1)
+        if callback is not None:
+            callback(len(done), len(all_tasks))
+
+    def should_stop():
+        return max_tasks is not None and state["n"] >= max_tasks
+
+    try:
+        if todo and not should_stop():
+            if scheduler == "local":
+                run_local(cfgd, todo, on_done, should_stop)
+            else:
+                run_dask(cfgd, todo, on_done, should_stop, address=address, n_workers=n_workers,
+                         connect_timeout=connect_timeout, processes=processes)
+    finally:
+        if bar is not None:
+            bar.close()
+    complete = all(task_id(t) in done for t in all_tasks)
+    table = aggregate(cfg, all_tasks, done, refused)
+    if out_dir is not None:
+        table.to_csv(Path(out_dir) / "results.csv")
+        if complete:
+            find_minima(table).to_csv(Path(out_dir) / "minima.csv")
+    return StudyResult(table, cfg, complete, state["n"], time.perf_counter() - t0)
+
+
+def load_study(out_dir) -> StudyResult:
+    """Rebuild the results of a (possibly unfinished) study from its folder."""
+    out = Path(out_dir)
+    try:
+        d = json.loads((out / "config.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise StudyError(f"{str(out)!r} is not a study folder (config.json: {exc})") from None
+    cfg = StudyConfig.from_dict(d["config"])
+    done = _prepare_out(out, cfg)
+    tasks = cfg.tasks()
+    refused = check_estimators(cfg)
+    table = aggregate(cfg, tasks, done, refused)
+    return StudyResult(table, cfg, all(task_id(t) in done for t in tasks))
+
+
+def _prepare_out(out_dir, cfg: StudyConfig) -> dict:
+    """Create or reopen an output folder; return {task_id: result} of finished tasks."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cpath = out / "config.json"
+    h = cfg.config_hash()
+    if cpath.exists():
+        try:
+            old = json.loads(cpath.read_text())
+        except (OSError, ValueError) as exc:
+            raise StudyError(
+                f"output folder {str(out)!r} has an unreadable config.json ({exc}); use a new folder") from None
+        if old.get("hash") != h:
+            raise StudyError(
+                f"output folder {str(out)!r} holds results of a different configuration "
+                f"(hash {old.get('hash')!r}, this one {h!r}); use another `out_dir` or delete it"
+            )
+    else:
+        if (out / "tasks.jsonl").exists():
+            raise StudyError(f"output folder {str(out)!r} has tasks.jsonl but no config.json; refusing to mix results")
+        atomic_write_text(cpath, json.dumps({"hash": h, "config": cfg.to_dict()}, indent=1, sort_keys=True) + "\n")
+    done = {}
+    tpath = out / "tasks.jsonl"
+    if tpath.exists():
+        text = tpath.read_text()
+        if text and not text.endswith("\n"):
+            # a line cut short by an interruption: drop it (that task runs again) so
+            # that the next appended line starts on a line of its own
+            text = text[: text.rfind("\n") + 1]
+            atomic_write_text(tpath, text)
+        with open(tpath) as fh:
+            for line in fh:
+                try:
+                    rec = json.loads(line)
+                except ValueError:  # a line cut short by an interruption: that task runs again
+                    continue
+                if isinstance(rec, dict) and "id" in rec and "result" in rec:
+                    done[rec["id"]] = rec["result"]
+    return done
+
+
+def simulate_errors(scenario: str, sigma_psf: float, n_photons: float, roi: int, estimators,
+                    *, read_noise_e: float = 10.0, n_trials: int = 10000, seed: int = 0,
+                    search_radius: int = 3) -> dict:
+    """Raw x errors (px) of `estimators` on shared trials of one cell (for PDFs, Fig. 3b/c).
+
+    The arguments are those of one cell of a :class:`StudyConfig` (scenario,
+    sigma_psf px, n_photons e-, roi, read_noise_e e-); the trials are those of
+    block 0 of that cell.
+
+    Returns ``{label: ndarray (n_trials,)}`` (NaN where an estimator failed) and
+    ``"_offset"``: the Chebyshev ROI offset of each trial.
+
+    Raises StudyError for a bad cell or an estimator that refuses it.
+    """
+    cfg = StudyConfig(scenario=scenario, sigma_psf=[sigma_psf], n_photons=[n_photons], roi=[roi],
+                      read_noise_e=[read_noise_e], estimators=estimators, n_trials=n_trials,
+                      block_size=n_trials, seed=seed, search_radius=search_radius)
+    rng = block_rng(cfg.seed, (sigma_psf, float(n_photons), float(read_noise_e)), 0)
+    img, u, v, dx, dy = render_block(scenario, cfg.sigma_psf[0], cfg.n_photons[0], cfg.read_noise_e[0],
+                                     roi, cfg.search_radius, n_trials, rng)
+    rois = extract_rois(img, dx, dy, roi)
+    out = {}
+    cell = {"sigma_psf": cfg.sigma_psf[0], "n_photons": cfg.n_photons[0], "roi": roi,
+            "read_noise_e": cfg.read_noise_e[0]}
+    for spec in cfg.estimators:
+        est, reason = build_estimator(spec.name, spec.settings, cell)
+        if est is None:
+            raise StudyError(f"estimator {spec.label!r} refuses this cell: {reason}")
+        out[spec.label] = np.asarray(est(rois))[:, 0] - (u - dx)
+    out["_offset"] = np.maximum(np.abs(dx), np.abs(dy))
+    return out
