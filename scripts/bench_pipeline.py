@@ -17,6 +17,13 @@ OpenCV pinned to one thread. Times are medians of repeated runs:
 Each method's RMS x/y error against truth (matched stars, mutual nearest
 within 2 px) and completeness are reported next to its time.
 
+``false_detections``: the false-detection rate per frame of ``process_frame``
+(``cog_lut`` 3x3, the default threshold of 5 noise sigma and the default
+``min_snr``) on `--false-frames` further rendered frames of the same kind
+(other seeds) and as many noise-only frames: a detection is false when no
+true star lies within 2 px of it. Reported per frame: all false detections,
+those left without the LOW_SNR flag, and the true stars that carry LOW_SNR.
+
 Run::
 
     python scripts/bench_pipeline.py --json bench_pipeline.json
@@ -74,6 +81,45 @@ def score(xy, truth, shape):
     }
 
 
+def false_detections(det, shape, n_stars, sg, seed, n_frames, psf):
+    """False detections per frame on rendered frames with truth and on noise-only frames (see module doc)."""
+    from startrack.flags import Flag
+
+    low = int(Flag.LOW_SNR)
+    out = {}
+    for kind in ("stars", "noise_only"):
+        n_false, n_false_kept, n_true_low, snr_false = [], [], [], []
+        for i in range(n_frames):
+            s = seed + 1000 + i
+            if kind == "stars":
+                frame, truth, _ = render_field(shape, n_stars, psf, det, s, flux_range_e=(1e3, 1e5),
+                                               min_separation=8.0)
+                txy = truth.xy()
+            else:
+                frame = det.noise_frame(rng=s)
+                txy = np.zeros((0, 2))
+            stars = process_frame(frame, estimator="cog_lut", roi=3, sigma_psf=sg)
+            xy = np.stack([np.asarray(stars["roi_x"], float), np.asarray(stars["roi_y"], float)], 1)
+            est = stars.xy()
+            xy = np.where(np.isfinite(est), est, xy)
+            if len(txy):
+                d2 = ((xy[:, None, :] - txy[None, :, :]) ** 2).sum(-1).min(axis=1)
+            else:
+                d2 = np.full(len(xy), np.inf)
+            false = d2 > 4.0
+            fl = np.asarray(stars["flags"], dtype=np.int64)
+            n_false.append(int(false.sum()))
+            n_false_kept.append(int((false & ((fl & low) == 0)).sum()))
+            n_true_low.append(int((~false & ((fl & low) != 0)).sum()))
+            snr_false.extend(np.asarray(stars["snr"])[false].tolist())
+        out[kind] = {"frames": n_frames, "false_per_frame": float(np.mean(n_false)),
+                     "false_without_low_snr_per_frame": float(np.mean(n_false_kept)),
+                     "true_with_low_snr_per_frame": float(np.mean(n_true_low)),
+                     "false_counts": n_false, "snr_of_false_median": float(np.median(snr_false)) if snr_false else None,
+                     "snr_of_false_max": float(np.max(snr_false)) if snr_false else None}
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=2048)
@@ -85,6 +131,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=31, help="timed runs of the fast methods (median reported)")
     ap.add_argument("--slow-repeats", type=int, default=5, help="timed runs of sep and photutils")
     ap.add_argument("--json", default=None, help="write the results here (default: print only)")
+    ap.add_argument("--false-frames", type=int, default=10,
+                    help="rendered frames and noise-only frames for the false-detection rate (0: skip)")
     ap.add_argument("--pipeline", default="cog_lut:3,mle:3,mle:5",
                     help="process_frame runs as estimator:roi, comma-separated (cog_lut:3 is the timing target)")
     args = ap.parse_args(argv)
@@ -163,6 +211,12 @@ def main(argv=None):
     except ImportError:
         res["methods"]["photutils.DAOStarFinder"] = None
 
+    if args.false_frames > 0:
+        res["false_detections"] = false_detections(det, shape, args.stars, sg, args.seed, args.false_frames,
+                                                   PixelGaussian(sg))
+        res["false_detections"]["min_snr"] = 3.5
+        res["false_detections"]["threshold"] = 5.0
+
     pf = res["methods"]["process_frame[cog_lut 3x3]"]
     mles = {k: v for k, v in res["methods"].items() if k.startswith("process_frame[mle")}
     mle_key = min(mles, key=lambda k: mles[k]["rms_x"] + mles[k]["rms_y"])
@@ -173,6 +227,14 @@ def main(argv=None):
         "process_frame_over_frame_sum": pf["time_ms"] / res["frame_sum_ms"],
         "target_process_frame_le_15ms": pf["time_ms"] <= 15.0,
     }
+    if "false_detections" in res:
+        fd = res["false_detections"]
+        res["summary"].update({
+            "false_detections_per_frame": fd["stars"]["false_per_frame"],
+            "false_detections_without_low_snr_per_frame": fd["stars"]["false_without_low_snr_per_frame"],
+            "noise_only_false_detections_per_frame": fd["noise_only"]["false_per_frame"],
+            "noise_only_false_without_low_snr_per_frame": fd["noise_only"]["false_without_low_snr_per_frame"],
+        })
     if sp:
         res["summary"].update({
             "sep_over_process_frame": sp["time_ms"] / pf["time_ms"],

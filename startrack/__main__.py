@@ -2,7 +2,11 @@
 
 import sys
 
-from startrack.cli import main
+try:
+    from startrack.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the package loads: the same one line as during a command
+    print("startrack: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 __all__: list = []
 

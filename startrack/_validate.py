@@ -21,9 +21,25 @@ def _fmt(value):
     return repr(value)
 
 
+def _numbers(name: str, value) -> np.ndarray:
+    """`value` as a float array; ParameterError naming `name` for strings, None, objects, complex or ragged input."""
+    try:
+        arr = np.asarray(value)
+        ok = arr.dtype.kind in "biuf"
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        text = repr(value)
+        raise ParameterError(
+            f"`{name}` must be a number or numbers, got {text if len(text) <= 60 else text[:57] + '...'} "
+            f"({type(value).__name__})"
+        )
+    return arr.astype(float, copy=False)
+
+
 def check_positive(name: str, value, *, allow_inf: bool = False):
     """Raise ParameterError unless every element of `value` is finite and > 0."""
-    arr = np.asarray(value, dtype=float)
+    arr = _numbers(name, value)
     ok = arr > 0
     if not allow_inf:
         ok &= np.isfinite(arr)
@@ -35,7 +51,7 @@ def check_positive(name: str, value, *, allow_inf: bool = False):
 
 def check_nonnegative(name: str, value):
     """Raise ParameterError unless every element of `value` is finite and >= 0."""
-    arr = np.asarray(value, dtype=float)
+    arr = _numbers(name, value)
     ok = np.isfinite(arr) & (arr >= 0)
     if not np.all(ok):
         bad = arr[~ok] if arr.ndim else arr
@@ -45,7 +61,7 @@ def check_nonnegative(name: str, value):
 
 def check_finite(name: str, value):
     """Raise ParameterError unless every element of `value` is finite (no NaN or inf)."""
-    arr = np.asarray(value, dtype=float)
+    arr = _numbers(name, value)
     ok = np.isfinite(arr)
     if not np.all(ok):
         bad = arr[~ok] if arr.ndim else arr
@@ -57,8 +73,8 @@ def check_odd_roi(name: str, value, *, minimum: int = 1) -> int:
     """Return `value` as int, or raise unless it is an odd integer >= `minimum`."""
     try:
         ival = int(value)
-        is_int = ival == value
-    except (TypeError, ValueError):
+        is_int = bool(ival == value)
+    except (TypeError, ValueError, OverflowError):
         is_int = False
     if not is_int or ival < minimum or ival % 2 == 0:
         raise ParameterError(f"`{name}` must be an odd integer >= {minimum}, got {value!r}")
@@ -66,8 +82,12 @@ def check_odd_roi(name: str, value, *, minimum: int = 1) -> int:
 
 
 def check_choice(name: str, value, allowed):
-    """Raise ParameterError unless `value` is one of `allowed`."""
-    if value not in allowed:
+    """Raise ParameterError unless `value` is one of `allowed` (a value that cannot be compared is not)."""
+    try:
+        ok = bool(value in allowed)
+    except (TypeError, ValueError):  # unhashable, or an array whose truth is ambiguous
+        ok = False
+    if not ok:
         raise ParameterError(f"`{name}` must be one of {sorted(map(str, allowed))}, got {value!r}")
     return value
 

@@ -48,11 +48,35 @@ _REPLACEABLE = frozenset({"shape", "focal_length_px", "principal_point", "cx", "
                           "pixel_pitch_um"})
 
 
+def _real(name: str, value) -> np.ndarray:
+    """`value` as a float array; ParameterError naming `name` when it holds anything but real numbers."""
+    try:
+        arr = np.asarray(value)
+        ok = arr.dtype.kind in "biuf"
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        text = repr(value)
+        raise ParameterError(
+            f"`{name}` must be a number or numbers, got {text if len(text) <= 60 else text[:57] + '...'} "
+            f"({type(value).__name__})"
+        )
+    return arr.astype(float)
+
+
+def _real_pair(name: str, value) -> tuple:
+    """Two floats from a pair; ParameterError naming `name` otherwise (finiteness is checked by the caller)."""
+    arr = _real(name, value)
+    if arr.shape != (2,):
+        raise ParameterError(f"`{name}` must be a pair of numbers, got {value!r}")
+    return float(arr[0]), float(arr[1])
+
+
 def _focal_pair(value):
     """(fx, fy) of a focal length in pixels given as a number or a pair (not yet checked to be > 0)."""
     if isinstance(value, (int, float, np.integer, np.floating)):
         return float(value), float(value)
-    f = np.atleast_1d(np.asarray(value, dtype=float))
+    f = np.atleast_1d(_real("focal_length_px", value))
     if f.shape not in ((1,), (2,)):
         raise ShapeError(f"`focal_length_px` must be a number or (fx, fy), got {value!r}")
     return (float(f[0]), float(f[0])) if f.size == 1 else (float(f[0]), float(f[1]))
@@ -62,7 +86,7 @@ def _dist_coeffs(value):
     """OpenCV distortion coefficients as a read-only float array, or None when absent or all zero."""
     if value is None:
         return None
-    d = np.array(value, dtype=float).ravel()
+    d = _real("dist_coeffs", value).ravel()
     if d.size not in (4, 5, 8, 12, 14):
         raise ShapeError(f"`dist_coeffs` must have 4, 5, 8, 12 or 14 elements (OpenCV), got {d.size}")
     check_finite("dist_coeffs", d)
@@ -81,7 +105,13 @@ def _derive(fields: dict) -> None:
 
 def _finite_float(name: str, value) -> float:
     """`value` as a float; ParameterError naming `name` unless finite (a fast path for scalars)."""
-    x = float(value)
+    if isinstance(value, (float, int, np.floating, np.integer)):
+        x = float(value)
+    else:
+        arr = _real(name, value)
+        if arr.ndim != 0:
+            raise ParameterError(f"`{name}` must be a single number, got {value!r}")
+        x = float(arr)
     if not math.isfinite(x):
         check_finite(name, x)
     return x
@@ -147,9 +177,11 @@ class Camera:
             raise ParameterError("`shape` (H, W) is required, got None")
         shape = check_frame_shape("shape", shape)
         h, w = shape
-        pitch = None if pixel_pitch_um is None else float(check_positive("pixel_pitch_um", pixel_pitch_um))
+        pitch = None if pixel_pitch_um is None else _finite_float("pixel_pitch_um", pixel_pitch_um)
+        if pitch is not None:
+            check_positive("pixel_pitch_um", pitch)
         if camera_matrix is not None:
-            K = np.asarray(camera_matrix, dtype=float)
+            K = _real("camera_matrix", camera_matrix)
             if K.shape != (3, 3):
                 raise ShapeError(f"`camera_matrix` must be 3x3, got shape {K.shape}")
             check_finite("camera_matrix", K)
@@ -160,8 +192,9 @@ class Camera:
             if focal_length_px is not None:
                 fx, fy = _focal_pair(focal_length_px)
             elif focal_length_mm is not None and pixel_pitch_um is not None:
-                check_positive("focal_length_mm", focal_length_mm)
-                fx = fy = 1000.0 * float(focal_length_mm) / pitch
+                fmm = _finite_float("focal_length_mm", focal_length_mm)
+                check_positive("focal_length_mm", fmm)
+                fx = fy = 1000.0 * fmm / pitch
             else:
                 raise ParameterError(
                     "give `focal_length_mm` and `pixel_pitch_um`, or `focal_length_px`, or `camera_matrix` "
@@ -170,7 +203,7 @@ class Camera:
             if principal_point is None:
                 cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
             else:
-                cx, cy = (float(v) for v in principal_point)
+                cx, cy = _real_pair("principal_point", principal_point)
         check_positive("focal_length_px", [fx, fy])
         check_finite("principal_point", [cx, cy])
         self._set(shape, pitch, float(fx), float(fy), float(cx), float(cy), _dist_coeffs(dist_coeffs))
@@ -250,13 +283,14 @@ class Camera:
             elif key in ("cx", "cy"):
                 f[key] = _finite_float(key, value)
             elif key == "principal_point":
-                cx, cy = (float(v) for v in value)
+                cx, cy = _real_pair("principal_point", value)
                 check_finite("principal_point", [cx, cy])
                 f["cx"], f["cy"] = cx, cy
             elif key == "shape":
                 f["shape"] = check_frame_shape("shape", value)
             elif key == "pixel_pitch_um":
-                f["pixel_pitch_um"] = None if value is None else float(check_positive("pixel_pitch_um", value))
+                f["pixel_pitch_um"] = None if value is None else float(
+                    check_positive("pixel_pitch_um", _finite_float("pixel_pitch_um", value)))
         if "dist_coeffs" in changes:
             f["dist_coeffs"] = _dist_coeffs(changes["dist_coeffs"])
         if "k1" in changes:  # after dist_coeffs: k1 replaces their first element
@@ -282,6 +316,7 @@ class Camera:
         ``axis='x'`` (the horizontal field of view, as tetra3 gives it) or H
         for ``axis='y'``: the FOV spans the outer pixel edges.
         """
+        fov_deg = _finite_float("fov_deg", fov_deg)
         check_positive("fov_deg", fov_deg)
         if fov_deg >= 180:
             raise ParameterError(f"`fov_deg` must be < 180 for a pinhole camera, got {fov_deg!r}")
@@ -372,7 +407,12 @@ class Camera:
 
     @classmethod
     def from_dict(cls, d: dict) -> Camera:
-        """Camera from :meth:`describe` output."""
+        """Camera from :meth:`describe` output; ParameterError for anything else (not a dict, keys missing)."""
+        if not isinstance(d, dict):
+            raise ParameterError(f"a camera description must be a dict, got {type(d).__name__}")
+        missing = [k for k in ("shape", "fx", "fy", "cx", "cy") if k not in d]
+        if missing:
+            raise ParameterError(f"the camera description lacks {missing}; it has {sorted(d)}")
         return cls(
             shape=d["shape"],
             focal_length_px=(d["fx"], d["fy"]),

@@ -9,14 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
+from startrack._validate import check_frame_shape
 from startrack.camera import Camera
 from startrack.detector import Detector
+from startrack.limits import array_bytes, check_memory
 from startrack.pipeline import DEMO_ESTIMATORS, compare_estimators
 from startrack.plots import error_vs_flux, overlay
 from startrack.psf import PixelGaussian
 from startrack.rendering import render_field
+from startrack.rendering.frame import render_memory
 from startrack.table import atomic_write_text, to_jsonable
 from startrack.theory import crlb
+
+#: peak bytes per frame pixel of the pipeline runs (float copy, search frame, background maps, masks)
+_PIPELINE_BYTES_PER_PIXEL = 64
 
 
 def run_demo(*, shape=(1024, 1024), n_stars: int = 100, sigma_psf: float = 0.6, read_noise_e: float = 10.0,
@@ -49,9 +55,27 @@ def run_demo(*, shape=(1024, 1024), n_stars: int = 100, sigma_psf: float = 0.6, 
         ``frame``, ``truth``, ``camera``, ``settings`` (the render settings),
         ``files`` (paths written: ``overlay.png``, ``error_vs_flux.png``,
         ``stars_<estimator>.csv``, ``truth.csv``, ``summary.json``).
+
+    Raises
+    ------
+    ParameterError
+        A bad setting, or a frame and star count whose render and processing
+        would not fit the memory limit of :mod:`startrack.limits` (checked
+        before anything is rendered).
     """
-    det = Detector(tuple(shape), read_noise_e=read_noise_e, offset_adu=offset_adu, bit_depth=16)
+    shape = check_frame_shape("shape", shape)
     psf = PixelGaussian(sigma_psf)
+    try:
+        n_est = int(n_stars) if int(n_stars) == n_stars else 0
+    except (TypeError, ValueError, OverflowError):
+        n_est = 0  # random_stars names the bad value
+    check_memory(
+        f"the demo on a frame of `shape`={shape} with `n_stars`={n_stars}",
+        max(render_memory(max(n_est, 0), shape, psf.stamp_size()),
+            array_bytes(*shape, itemsize=_PIPELINE_BYTES_PER_PIXEL)),
+        hint="use a smaller frame or fewer stars",
+    )
+    det = Detector(shape, read_noise_e=read_noise_e, offset_adu=offset_adu, bit_depth=16)
     frame, truth, settings = render_field(tuple(shape), n_stars, psf, det, seed, flux_range_e=flux_range_e,
                                           min_separation=8.0)
     camera = Camera.from_fov(fov_deg, tuple(shape))

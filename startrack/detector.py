@@ -11,19 +11,51 @@ electrons until the last two steps):
 6. rounding to the nearest integer and clipping to [0, 2^bit_depth - 1].
 
 The per-pixel variance before quantisation is therefore mu + read_noise_e^2
-(electrons^2); quantisation adds gain^2 / 12.
+(electrons^2); quantisation adds gain^2 / 12. The default bias offset
+(:func:`default_offset_adu`) keeps a frame without stars well inside the ADC
+range, so step 6 clips nothing; when a recorded frame has more than
+:data:`ADC_CLIP_WARN_FRACTION` of its pixels at 0 ADU or at full scale,
+:meth:`Detector.record` logs a warning (the noise, or the stars, are cut).
 """
 
 from __future__ import annotations
 
-__all__ = ["Detector"]
+__all__ = ["Detector", "default_offset_adu", "DEFAULT_OFFSET_ADU", "ADC_CLIP_WARN_FRACTION"]
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_positive
 from startrack.errors import ParameterError, ShapeError
+
+log = logging.getLogger(__name__)
+
+#: fraction of a frame's pixels at 0 ADU (or at full scale) above which :meth:`Detector.record` warns
+ADC_CLIP_WARN_FRACTION = 1e-3
+
+#: the default bias offset, ADU, before the read-noise and ADC-range rules of :func:`default_offset_adu`
+DEFAULT_OFFSET_ADU = 100.0
+
+
+def default_offset_adu(read_noise_e: float = 10.0, gain_e_per_adu: float = 1.0, bit_depth: int = 16) -> float:
+    """The bias offset a :class:`Detector` gets by default, ADU.
+
+    100 ADU, raised to 10 read-noise widths (``10 read_noise_e / gain``)
+    when that is more, and lowered to 1/8 of the ADC range
+    (``2^bit_depth // 8``) when that is less: a frame without stars keeps
+    its read-noise distribution whole (nothing below 0 ADU) and 7/8 of the
+    range for the stars. 100 ADU for the default 16-bit, gain 1, 10 e-
+    detector; 32 ADU for an 8-bit ADC.
+
+    Examples
+    --------
+    >>> default_offset_adu(), default_offset_adu(50.0), default_offset_adu(bit_depth=8)
+    (100.0, 500.0, 32.0)
+    """
+    want = max(DEFAULT_OFFSET_ADU, 10.0 * float(read_noise_e) / float(gain_e_per_adu))
+    return float(min(round(want), (1 << int(bit_depth)) // 8))
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,10 +78,13 @@ class Detector:
         of the frame shape gives a gradient. Default 0.
     gain_e_per_adu : float
         Electrons per ADU; default 1.
-    offset_adu : float
-        Bias level added to every pixel, ADU; default 0 (pixels whose signal
-        falls below 0 ADU are clipped to 0: set an offset of a few read-noise
-        widths to keep the noise symmetric).
+    offset_adu : float, optional
+        Bias level added to every pixel, ADU. Default
+        :func:`default_offset_adu`: 100 ADU for the default 16-bit, gain 1,
+        10 e- detector (at least 10 read-noise widths, at most 1/8 of the
+        ADC range). Pixels whose value falls below 0 ADU are clipped to 0,
+        which cuts the noise distribution: with ``offset_adu=0`` and no
+        background half the pixels are clipped, and :meth:`record` warns.
     bit_depth : int
         ADC bits, 1 to 32. Frames are uint8 up to 8 bits, uint16 up to 16 and
         uint32 above. Default 16.
@@ -73,7 +108,7 @@ class Detector:
     exposure_s: float = 1.0
     background_e: object = 0.0
     gain_e_per_adu: float = 1.0
-    offset_adu: float = 0.0
+    offset_adu: float | None = None
     bit_depth: int = 16
     full_well_e: float = float("inf")
     qe: float = 1.0
@@ -85,7 +120,8 @@ class Detector:
         check_nonnegative("dark_current_e_s", self.dark_current_e_s)
         check_positive("exposure_s", self.exposure_s)
         check_positive("gain_e_per_adu", self.gain_e_per_adu)
-        check_finite("offset_adu", self.offset_adu)
+        if self.offset_adu is not None:
+            check_finite("offset_adu", self.offset_adu)
         check_positive("full_well_e", self.full_well_e, allow_inf=True)
         check_positive("qe", self.qe)
         if self.qe > 1:
@@ -97,10 +133,13 @@ class Detector:
             ok = False
         if not ok:
             raise ParameterError(f"`bit_depth` must be an integer from 1 to 32, got {self.bit_depth!r}")
-        for name in ("read_noise_e", "dark_current_e_s", "exposure_s", "gain_e_per_adu", "offset_adu",
-                     "full_well_e", "qe"):
+        for name in ("read_noise_e", "dark_current_e_s", "exposure_s", "gain_e_per_adu", "full_well_e", "qe"):
             object.__setattr__(self, name, float(getattr(self, name)))
+        if self.offset_adu is not None:
+            object.__setattr__(self, "offset_adu", float(self.offset_adu))
         object.__setattr__(self, "bit_depth", bits)
+        if self.offset_adu is None:
+            object.__setattr__(self, "offset_adu", default_offset_adu(self.read_noise_e, self.gain_e_per_adu, bits))
         bg = np.asarray(self.background_e, dtype=float)
         check_nonnegative("background_e", bg)
         if bg.ndim == 0:
@@ -234,7 +273,51 @@ class Detector:
             e += self.offset_adu
         np.rint(e, out=e)
         np.clip(e, 0, self.max_adu, out=e)
-        return e.astype(self.dtype)
+        frame = e.astype(self.dtype)
+        self.warn_if_clipped(frame)
+        return frame
+
+    def adc_clipping(self, frame) -> dict:
+        """Fractions of the pixels of a recorded frame at the ADC limits.
+
+        Parameters
+        ----------
+        frame : ndarray
+            A frame this detector recorded (ADU).
+
+        Returns
+        -------
+        dict
+            ``at_zero``: fraction of pixels at 0 ADU (the noise cut below
+            0); ``at_full_scale``: fraction at 2^bit_depth - 1 ADU (saturated
+            by the ADC). Both in [0, 1]; NaN for a frame without pixels.
+        """
+        a = np.asarray(frame)
+        if a.size == 0:
+            return {"at_zero": float("nan"), "at_full_scale": float("nan")}
+        return {"at_zero": float(np.count_nonzero(a <= 0) / a.size),
+                "at_full_scale": float(np.count_nonzero(a >= self.max_adu) / a.size)}
+
+    def warn_if_clipped(self, frame) -> dict:
+        """Log a warning when more than :data:`ADC_CLIP_WARN_FRACTION` of `frame` sits at an ADC limit.
+
+        Returns :meth:`adc_clipping` of the frame.
+        """
+        clip = self.adc_clipping(frame)
+        if clip["at_zero"] > ADC_CLIP_WARN_FRACTION:
+            log.warning(
+                "the ADC clipped %.3g%% of the pixels at 0 ADU: the noise below the bias is cut (offset_adu=%g, "
+                "read noise %.3g ADU); use an offset of several read-noise widths, e.g. the default %g ADU",
+                100 * clip["at_zero"], self.offset_adu, self.read_noise_e / self.gain_e_per_adu,
+                default_offset_adu(self.read_noise_e, self.gain_e_per_adu, self.bit_depth),
+            )
+        if clip["at_full_scale"] > ADC_CLIP_WARN_FRACTION:
+            log.warning(
+                "the ADC clipped %.3g%% of the pixels at full scale (%d ADU, %d bits): saturated stars or "
+                "background (offset_adu=%g, gain %g e-/ADU)",
+                100 * clip["at_full_scale"], self.max_adu, self.bit_depth, self.offset_adu, self.gain_e_per_adu,
+            )
+        return clip
 
     # -- description -------------------------------------------------------------
     def describe(self) -> dict:

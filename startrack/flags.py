@@ -34,7 +34,8 @@ class Flag(enum.IntFlag):
     LEFT_ROI = 1 << 7
     #: the true star lies wholly outside the frame (truth tables)
     OUTSIDE_FRAME = 1 << 8
-    #: another detection lies within the ROI
+    #: a second source spoils the ROI: another detection or a second significant maximum within the blend
+    #: reach, or a single PSF of the known radius does not fit (:mod:`startrack.acquire.quality`)
     BLENDED = 1 << 9
     #: the ROI contains a hot pixel (single-pixel spike)
     HOT_PIXEL = 1 << 10
@@ -42,7 +43,10 @@ class Flag(enum.IntFlag):
     LUT_EXTRAPOLATED = 1 << 11
     #: the star has no counterpart (truth or catalogue matching)
     UNMATCHED = 1 << 12
-    #: the star is partly outside the frame (truth tables); bit 13 is free
+    #: a low-significance detection: the SNR of the 3 x 3 pixels around the ROI centre is below the
+    #: pipeline's ``min_snr`` (most noise peaks that pass the detection threshold)
+    LOW_SNR = 1 << 13
+    #: the star is partly outside the frame (truth tables)
     PARTLY_OUTSIDE = 1 << 14
 
 

@@ -9,12 +9,14 @@ returns the figure and writes it when given a path.
   with the Cramer-Rao bound.
 - :func:`save_phase_histograms`: sub-pixel phase histograms (blind LUTs).
 - :func:`new_figure`, :func:`save_figure`: the figure and the file every
-  figure of the package goes through.
+  figure of the package goes through; :func:`check_figure_path` refuses a
+  file name matplotlib cannot write before any work is done.
 """
 
 from __future__ import annotations
 
-__all__ = ["overlay", "error_vs_flux", "save_phase_histograms", "new_figure", "save_figure"]
+__all__ = ["overlay", "error_vs_flux", "save_phase_histograms", "new_figure", "save_figure", "check_figure_path",
+           "figure_formats"]
 
 import io
 from pathlib import Path
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from startrack.acquire import global_background
+from startrack.errors import ParameterError
 from startrack.flags import EXCLUDE_SCORING, Flag, describe
 from startrack.io import to_grey
 from startrack.lut import phase_histogram, uniformity_chi2
@@ -41,12 +44,54 @@ def new_figure(figsize, *, layout="constrained"):
     return fig
 
 
+#: formats written through Pillow carry a note that matplotlib made them (PNG, PDF, SVG and PS carry it anyway),
+#: so that a figure is told from a frame by its content
+_PIL_MARK = {"tif": {"pil_kwargs": {"description": "Matplotlib figure"}},
+             "tiff": {"pil_kwargs": {"description": "Matplotlib figure"}},
+             "jpg": {"pil_kwargs": {"comment": "Matplotlib figure"}},
+             "jpeg": {"pil_kwargs": {"comment": "Matplotlib figure"}}}
+
+
+def figure_formats() -> tuple:
+    """The file formats (suffixes without the dot) matplotlib can write here, sorted."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    return tuple(sorted(FigureCanvasAgg.get_supported_filetypes()))
+
+
+def check_figure_path(path, name: str = "path") -> Path:
+    """`path` as a Path; ParameterError when matplotlib cannot write its format (the suffix; none = PNG).
+
+    Parameters
+    ----------
+    path : str or Path
+        A figure file name (``overlay.png``, ``fig.pdf``).
+    name : str
+        The parameter or option named in the message.
+    """
+    if not isinstance(path, (str, Path)) or str(path) == "":
+        raise ParameterError(f"`{name}` must be a file name, got {path!r}")
+    p = Path(path)
+    fmt = p.suffix.lstrip(".").lower() or "png"
+    formats = figure_formats()
+    if fmt not in formats:
+        raise ParameterError(f"`{name}` {str(path)!r} has suffix {p.suffix!r}; a figure can be written as: "
+                             + ", ".join("." + f for f in formats))
+    return p
+
+
 def save_figure(fig, path, *, dpi: int = 110) -> Path:
-    """Write `fig` to `path` (format from the suffix) through a temporary file and a rename."""
-    path = Path(path)
+    """Write `fig` to `path` (format from the suffix) through a temporary file and a rename.
+
+    Raises
+    ------
+    ParameterError
+        A suffix matplotlib cannot write (:func:`check_figure_path`).
+    """
+    path = check_figure_path(path)
     buf = io.BytesIO()
     fmt = path.suffix.lstrip(".").lower() or "png"
-    fig.savefig(buf, format=fmt, dpi=dpi)
+    fig.savefig(buf, format=fmt, dpi=dpi, **_PIL_MARK.get(fmt, {}))
     atomic_write_bytes(path, buf.getvalue())
     return path
 

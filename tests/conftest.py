@@ -24,3 +24,12 @@ def real_dir() -> Path:
     if not (d / "tetra3_2019-07-29T204726_Alt40_Azi-45_Try1.tiff").exists():
         pytest.skip(f"real frames not found in {d} (set STARTRACK_SHARED_DATA or place ../shared beside the repo)")
     return d
+
+
+@pytest.fixture(scope="session", autouse=True)
+def isolated_cache_dir(tmp_path_factory):
+    """Pattern databases built by the tests go to a temporary folder, never the user's cache."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("STARTRACK_CACHE_DIR", str(tmp_path_factory.mktemp("startrack-cache")))
+    yield
+    mp.undo()

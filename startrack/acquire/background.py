@@ -87,13 +87,48 @@ class Background:
 
 
 # -- robust statistics ----------------------------------------------------------------
-def _quantum(a):
-    """Spacing of integer data (e.g. 16 for 12-bit data shifted left by 4), >= 1."""
-    if a.size == 0:
+#: integer samples spanning more than this many units take the float path (int64 offsets would overflow)
+_MAX_INT_SPAN = 1 << 62
+
+
+def _int_offsets(a):
+    """``(a - a.min())`` as int64 without overflow for any integer dtype, and ``a.min()`` as a Python int.
+
+    None when the values span more than 2^62 (then the float quantiles are used).
+    """
+    lo, hi = int(a.min()), int(a.max())
+    if hi - lo > _MAX_INT_SPAN:
+        return None, lo
+    if a.dtype.kind == "u":  # unsigned arithmetic cannot go below 0: exact, then fits int64
+        return (a - a.dtype.type(lo)).astype(np.int64), lo
+    return a.astype(np.int64) - np.int64(lo), lo
+
+
+#: float samples are treated as integer data only when every value is exactly representable (|v| <= 2^53)
+_MAX_EXACT_FLOAT = float(1 << 53)
+
+
+def _integer_valued(a) -> bool:
+    """True for integer (and bool) samples, and for float samples that all hold whole numbers.
+
+    A float frame of counts (e.g. a uint16 frame converted with ``astype(float)``)
+    is quantised like the integer frame it came from, and gets the same
+    quantisation-aware quantiles, hence the same background and noise.
+    """
+    if a.dtype.kind in "biu":
+        return True
+    if a.dtype.kind != "f" or a.size == 0:
+        return False
+    amax = float(np.max(np.abs(a)))
+    return bool(amax <= _MAX_EXACT_FLOAT and np.array_equal(a, np.rint(a)))
+
+
+def _quantum(d):
+    """Spacing of integer offsets `d` >= 0 (e.g. 16 for 12-bit data shifted left by 4), >= 1."""
+    if d.size == 0:
         return 1
-    a = a[:4096]  # the spacing of a few thousand samples is that of the frame
-    d = (a - a.min()).astype(np.int64)
-    g = int(np.gcd.reduce(d)) if d.size else 0
+    d = d[:4096]  # the spacing of a few thousand samples is that of the frame
+    g = int(np.gcd.reduce(d - d.min())) if d.size else 0
     return max(g, 1)
 
 
@@ -105,27 +140,35 @@ CLIP_FRACTION = 0.2
 
 
 def _quantiles(a, probs, *, integer: bool):
-    """Quantiles of the 1-D sample `a`; for integer data interpolated within the quantisation step."""
+    """Quantiles of the 1-D sample `a`; for integer data interpolated within the quantisation step.
+
+    Integer samples of any dtype (int8 ... uint64, negative values included)
+    are binned as int64 offsets from their minimum, so no subtraction wraps
+    around in the sample's own dtype.
+    """
     n = a.size
     ranks = np.asarray(probs, dtype=np.float64) * n
     kth = np.minimum(ranks.astype(np.int64), n - 1)
-    if not integer:
+    d = None
+    if integer:
+        d, lo = _int_offsets(a)
+    if d is None:
         return np.partition(a, np.unique(kth))[kth].astype(np.float64), 0
-    q = _quantum(a)
-    lo = int(a.min())
-    span = (int(a.max()) - lo) // q + 1
+    q = _quantum(d)
+    span = int(d.max()) // q + 1
     if span <= 1 << 20:
         # Histogram of the quantised values: O(n), no sort.
-        counts = np.bincount(((a - lo) // q).astype(np.intp), minlength=span)
+        counts = np.bincount((d // q).astype(np.intp), minlength=span)
         cdf = np.cumsum(counts)
         idx = np.minimum(np.searchsorted(cdf, ranks, side="right"), span - 1)
         below = np.where(idx > 0, cdf[idx - 1], 0)
         at = counts[idx]
         vals = lo + q * idx.astype(np.float64)
     else:
-        vals = np.partition(a, np.unique(kth))[kth].astype(np.float64)
-        below = np.array([np.count_nonzero(a < v) for v in vals])
-        at = np.array([np.count_nonzero(a == v) for v in vals])
+        vd = np.partition(d, np.unique(kth))[kth]
+        vals = lo + vd.astype(np.float64)
+        below = np.array([np.count_nonzero(d < v) for v in vd])
+        at = np.array([np.count_nonzero(d == v) for v in vd])
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.where(at > 0, (ranks - below) / np.maximum(at, 1), 0.5)
     return vals - 0.5 * q + q * np.clip(frac, 0.0, 1.0), q
@@ -187,9 +230,13 @@ def global_background(frame, *, step=None, mask=None) -> Background:
         a symmetric distribution (robust against the sparse bright pixels of
         stars); for a frame clipped at its low end (>= 20% of the samples at
         the minimum value) ``noise`` = (Q90 - Q50) / 1.2816 instead. For
-        integer frames the quantiles are interpolated within the quantisation
-        step (which may be larger than 1, e.g. 16 for 12-bit data shifted to
-        16 bits), so a noise of a few ADU is not biased by rounding. ``level`` is NaN when no pixel is usable.
+        integer frames of any dtype (negative values included), and float
+        frames whose sampled values are all whole numbers (counts stored as
+        float), the quantiles are interpolated within the quantisation step
+        (which may be larger than 1, e.g. 16 for 12-bit data shifted to 16
+        bits), so a noise of a few ADU is not biased by rounding and a frame
+        gives the same estimate whatever dtype holds its values. ``level`` is
+        NaN when no pixel is usable.
 
     Examples
     --------
@@ -207,10 +254,9 @@ def global_background(frame, *, step=None, mask=None) -> Background:
     a = _subsample(frame, step, mask)
     if a.size == 0:
         return Background(float("nan"), float("nan"), "global", 0)
-    integer = np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_
     if a.dtype == np.bool_:
         a = a.astype(np.uint8)
-    level, noise = _robust_stats(a, integer=bool(integer))
+    level, noise = _robust_stats(a, integer=_integer_valued(a))
     return Background(level, noise, "global", int(a.size))
 
 
@@ -309,7 +355,7 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
     if clipped:
         # Differences and block IQRs of clipped pixels understate the noise: one
         # upper-side estimate for the whole frame, no map.
-        noise = _robust_stats(sample, integer=np.issubdtype(sample.dtype, np.integer))[1]
+        noise = _robust_stats(sample, integer=_integer_valued(sample))[1]
     else:
         noise = _difference_noise(frame, mask)
     nmap = None
@@ -321,7 +367,11 @@ def local_background(frame, *, block_size: int = 64, step=None, mask=None, filte
         good_sig = ~empty & np.isfinite(sig)
         sig[~good_sig] = np.median(sig[good_sig]) if good_sig.any() else noise
         sig = _median_filter_grid(sig, filter_size)
-        sig = np.maximum(sig * (noise / np.median(sig)), 0.0)  # the level of the (unbiased) difference estimate
+        med_sig = float(np.median(sig))
+        if med_sig > 0 and np.isfinite(med_sig):
+            sig = np.maximum(sig * (noise / med_sig), 0.0)  # the level of the (unbiased) difference estimate
+        else:  # blocks without spread (a near-constant frame): the difference estimate everywhere
+            sig = np.full_like(sig, noise)
         nmap = _upsample(sig, block_size, h, w, cv2.INTER_LINEAR)
     grids = (np.asarray(med, np.float64), None if nmap is None else sig, int(block_size), inter)
     return Background(level, noise, "local", n_used, nmap, grids)
@@ -389,7 +439,9 @@ def _difference_noise(frame, mask=None, samples: int = GLOBAL_SAMPLES):
     a = frame[off::step, off : w - 1 : step]
     b = frame[off::step, off + 1 :: step][:, : a.shape[1]]
     integer = np.issubdtype(frame.dtype, np.integer)
-    d = a.astype(np.int64) - b if integer else a.astype(np.float64) - b
+    if integer and frame.dtype.itemsize == 8 and int(frame.max()) - int(frame.min()) > _MAX_INT_SPAN:
+        integer = False  # differences of 64-bit values this far apart would wrap around in int64
+    d = a.astype(np.int64) - b.astype(np.int64) if integer else a.astype(np.float64) - b
     keep = None
     if mask is not None:
         m = np.asarray(mask)
@@ -400,7 +452,7 @@ def _difference_noise(frame, mask=None, samples: int = GLOBAL_SAMPLES):
     d = d.ravel() if keep is None else d[keep]
     if d.size == 0:
         return float("nan")
-    return _robust_stats(d, integer=integer)[1] / math.sqrt(2.0)
+    return _robust_stats(d, integer=integer or _integer_valued(d))[1] / math.sqrt(2.0)
 
 
 def estimate_background(frame, method: str = "global", *, mask=None, **options) -> Background:

@@ -13,6 +13,8 @@ Modules
     :class:`ReferenceStars`: the catalogue (BSC to V 6.5) at the frame epoch.
 :mod:`~startrack.attitude.starid`
     The pair table and the triangle search on unit vectors.
+:mod:`~startrack.attitude.patterns`
+    :class:`PatternDatabase`: 4-star patterns keyed by edge ratios, built once and cached on disk.
 :mod:`~startrack.attitude.matching`
     Prediction on the frame, :func:`match_stars`, :func:`false_match_probability`.
 :mod:`~startrack.attitude.camera_fit`
@@ -22,7 +24,7 @@ Modules
 :mod:`~startrack.attitude.tracking`
     :func:`track`: from an approximate attitude.
 :mod:`~startrack.attitude.identification`
-    :func:`identify`: lost in space.
+    :func:`identify`: lost in space, with a nominal field of view or without one.
 
 The camera is a :class:`startrack.camera.Camera` with square pixels and
 OpenCV's radial term k1 only (``dist_coeffs = (k1, 0, 0, 0)``), principal
@@ -60,7 +62,8 @@ from __future__ import annotations
 from startrack.attitude.camera_fit import CameraCalibration, calibrate_camera, fit_camera
 from startrack.attitude.estimation import solve_attitude, wahba
 from startrack.attitude.identification import identify
-from startrack.attitude.matching import false_match_probability, match_stars
+from startrack.attitude.matching import false_match_probability, local_false_match_probability, match_stars
+from startrack.attitude.patterns import PatternDatabase, build_pattern_database, pattern_database
 from startrack.attitude.reference import ReferenceStars, reference_stars
 from startrack.attitude.result import SolveResult, predict_catalogue
 from startrack.attitude.starid import PairTable, pair_table, triangle_candidates
@@ -68,4 +71,5 @@ from startrack.attitude.tracking import track
 
 __all__ = ['PairTable', 'pair_table', 'triangle_candidates', 'wahba', 'solve_attitude', 'ReferenceStars',
            'reference_stars', 'SolveResult', 'identify', 'track', 'fit_camera', 'calibrate_camera',
-           'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability']
+           'CameraCalibration', 'match_stars', 'predict_catalogue', 'false_match_probability',
+           'local_false_match_probability', 'PatternDatabase', 'pattern_database', 'build_pattern_database']

@@ -6,9 +6,11 @@ Pinhole with OpenCV's radial term k1 only (a :class:`startrack.camera.Camera`
 with ``dist_coeffs = (k1, 0, 0, 0)`` and square pixels): normalised
 undistorted coordinates (u, v) = (X/Z, Y/Z), r^2 = u^2 + v^2, pixel
 x = cx + f u (1 + k1 r^2), y = cy + f v (1 + k1 r^2). Per frame a small
-rotation vector w (``R = Rodrigues(w) @ R0``), shared by the frames of one
-camera the relative focal-length change, k1 and the shift of the principal
-point. Outliers are rejected by iterative clipping of the residual norm at
+rotation (``R -> Rodrigues(delta) @ R``, camera axes), shared by the frames
+of one camera the relative focal-length change, k1 and the principal point.
+The fit is Levenberg-Marquardt with the analytic Jacobian (the derivatives of
+the projection with respect to the rotation, f, k1, cx and cy), numpy only:
+2-4 Jacobians for a frame. Outliers are rejected by iterative clipping of the residual norm at
 `clip` times the robust per-axis sigma (median norm / 1.1774, the Rayleigh
 median, :data:`startrack.attitude.estimation.RAYLEIGH_MEDIAN`), with a floor
 of `clip_floor_px`.
@@ -79,34 +81,149 @@ def _rotvec_matrix(w):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
-def _camera_model(R0s, lens: Camera):
-    """Parameter vector -> (rotations, lens) for frames sharing one camera.
+def _project_jacobian(ref, R, f, k1, cx, cy, f0, jac: bool = True):
+    """Predicted (x, y) of catalogue vectors `ref` (n, 3) under `R` and the camera (f, k1, cx, cy), and the Jacobian.
 
-    The vector is ``[w_1, ..., w_m, df, k1, dcx, dcy]``: a small rotation vector
-    per frame (camera axes, radians; ``R_j = Rodrigues(w_j) @ R0_j``), the
-    relative focal-length change (f = f0 (1 + df)), k1 itself and the shift of
-    the principal point from `lens`'s (pixels). Shared by :func:`fit_camera`
-    (one frame) and :func:`calibrate_camera` (several).
+    Returns ``pred`` (n, 2) px and, with `jac`, ``J`` (n, 2, 7): the derivatives of (x, y) with respect to a
+    small rotation ``delta`` of the camera (``R -> Rodrigues(delta) @ R``, radians; columns 0-2) and to
+    (df, k1, cx, cy) with f = f0 (1 + df) (columns 3-6). Vectors behind the camera give NaN, as
+    :meth:`startrack.camera.Camera.vectors_to_pixels` does.
     """
-    f0 = lens.focal_length_px
-    m = len(R0s)
+    c = ref @ R.T
+    z = c[:, 2]
+    if not np.all(z > 0):
+        z = np.where(z > 0, z, np.nan)
+    uv = c[:, :2] / z[:, None]
+    u, v = uv[:, 0], uv[:, 1]
+    uu, vv, uxv = u * u, v * v, u * v
+    r2 = uu + vv
+    d = 1.0 + k1 * r2
+    fd = f * d
+    pred = uv * fd[:, None]
+    pred[:, 0] += cx
+    pred[:, 1] += cy
+    if not jac:
+        return pred, None
+    # d(x, y)/d(u, v): [[xu, xv], [xv, yv]]; d(u, v)/d(delta) from dc/d(delta) = -[c]x (dX = (0, Z, -Y),
+    # dY = (-Z, 0, X), dZ = (Y, -X, 0)) and du/dc = (1, 0, -u) / Z, dv/dc = (0, 1, -v) / Z:
+    # du = (-u v, 1 + u^2, -v), dv = (-(1 + v^2), u v, u)
+    fk2 = 2.0 * f * k1
+    xu, xv, yv = fd + fk2 * uu, fk2 * uxv, fd + fk2 * vv
+    J = np.zeros((len(c), 2, 7))
+    J[:, 0, 0] = -xu * uxv - xv * (1.0 + vv)
+    J[:, 0, 1] = xu * (1.0 + uu) + xv * uxv
+    J[:, 0, 2] = xv * u - xu * v
+    J[:, 1, 0] = -xv * uxv - yv * (1.0 + vv)
+    J[:, 1, 1] = xv * (1.0 + uu) + yv * uxv
+    J[:, 1, 2] = yv * u - xv * v
+    J[:, :, 3] = uv * (f0 * d)[:, None]
+    J[:, :, 4] = uv * (f * r2)[:, None]
+    J[:, 0, 5] = 1.0
+    J[:, 1, 6] = 1.0
+    return pred, J
 
-    def model(p):
-        Rs = [_rotvec_matrix(p[3 * j:3 * j + 3]) @ R0s[j] for j in range(m)]
-        q = p[3 * m:]
-        return Rs, lens.replace(focal_length_px=float(f0 * (1.0 + q[0])), k1=float(q[1]), cx=float(lens.cx + q[2]),
-                                cy=float(lens.cy + q[3]))
 
-    p0 = np.zeros(3 * m + 4)
-    p0[3 * m + 1] = lens.k1
-    return model, p0
+class _CameraModel:
+    """One camera (f = f0 (1 + df), k1, cx, cy) and one attitude per frame: residuals and analytic Jacobian.
+
+    The state is the list of rotations and ``cam = [df, k1, cx, cy]``; a step is a small rotation vector per
+    frame (camera axes, radians; ``R_j -> Rodrigues(delta_j) @ R_j``) and a change of `cam`. `free` (3 m + 4,)
+    selects the parameters fitted. Shared by :func:`fit_camera` (one frame) and :func:`calibrate_camera`.
+    """
+
+    def __init__(self, frames, lens: Camera, free):
+        self.frames = frames
+        self.lens0 = lens
+        self.f0 = lens.focal_length_px
+        self.free = free
+        self.m = len(frames)
+
+    def start(self):
+        """The starting camera vector [df, k1, cx, cy]."""
+        return np.array([0.0, self.lens0.k1, self.lens0.cx, self.lens0.cy])
+
+    def lens(self, cam) -> Camera:
+        """The Camera of a camera vector."""
+        return self.lens0.replace(focal_length_px=float(self.f0 * (1.0 + cam[0])), k1=float(cam[1]),
+                                  cx=float(cam[2]), cy=float(cam[3]))
+
+    def residuals(self, Rs, cam, masks, jac: bool = True):
+        """Predicted minus detected (x, y) of the masked stars, flattened, and the Jacobian on the free parameters."""
+        f = self.f0 * (1.0 + cam[0])
+        m = self.m
+        rs = []
+        counts = [np.count_nonzero(mk) for mk in masks]
+        J = np.zeros((2 * sum(counts), 3 * m + 4)) if jac else None
+        row = 0
+        for j, ((xy, ref), R, mk) in enumerate(zip(self.frames, Rs, masks)):
+            every = counts[j] == len(mk)
+            pred, Jj = _project_jacobian(ref if every else ref[mk], R, f, cam[1], cam[2], cam[3], self.f0, jac)
+            rs.append((pred - (xy if every else xy[mk])).ravel())
+            if jac:
+                n2 = 2 * len(pred)
+                Jj = Jj.reshape(n2, 7)
+                J[row:row + n2, 3 * j:3 * j + 3] = Jj[:, :3]
+                J[row:row + n2, 3 * m:] = Jj[:, 3:]
+                row += n2
+        r = rs[0] if len(rs) == 1 else np.concatenate(rs)
+        return r, (J[:, self.free] if jac else None)
+
+    def step(self, Rs, cam, dp):
+        """The state after a step `dp` of the free parameters."""
+        full = np.zeros(3 * self.m + 4)
+        full[self.free] = dp
+        Rs = [_rotvec_matrix(full[3 * j:3 * j + 3]) @ R for j, R in enumerate(Rs)]
+        return Rs, cam + full[3 * self.m:]
 
 
-def _stacked_residuals(model, p, frames, masks):
-    """Predicted minus detected (x, y) of the masked stars of every frame, flattened (the least-squares vector)."""
-    Rs, ln = model(p)
-    return np.concatenate([(ln.vectors_to_pixels(ref[mk] @ R.T) - xy[mk]).ravel()
-                           for (xy, ref), R, mk in zip(frames, Rs, masks)])
+def _levenberg_marquardt(model: _CameraModel, Rs, cam, masks, max_steps: int = 50):
+    """Minimise the sum of squared residuals by Levenberg-Marquardt with the analytic Jacobian.
+
+    Marquardt's scaling (the damping is proportional to diag(J^T J)), so the step does not depend on the
+    parameters' units. Stops when the step's predicted lowering of the cost is below 1e-12 of it (the
+    minimum to rounding), when the cost is zero to rounding, or after `max_steps` Jacobians.
+    Returns (rotations, camera vector, residual vector).
+    """
+    r, J = model.residuals(Rs, cam, masks)
+    cost = float(r @ r)
+    lam = 1e-6
+    for _ in range(max_steps):
+        if not np.isfinite(cost) or cost <= 1e-28 * len(r):
+            break
+        A = J.T @ J
+        g = J.T @ r
+        dA = np.diag(A).copy()
+        dA[dA <= 0] = 1.0
+        improved = False
+        while lam <= 1e12:
+            try:
+                dp = -np.linalg.solve(A + lam * np.diag(dA), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            # predicted lowering of |r + J dp|^2
+            predicted = -(2.0 * float(g @ dp) + float(dp @ A @ dp))
+            if predicted <= 1e-12 * cost:
+                return Rs, cam, r
+            Rs_new, cam_new = model.step(Rs, cam, dp)
+            r_new, J_new = model.residuals(Rs_new, cam_new, masks)
+            cost_new = float(r_new @ r_new)
+            if cost_new <= cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            break
+        Rs, cam, r, J, cost = Rs_new, cam_new, r_new, J_new, cost_new
+        lam = max(lam * 0.1, 1e-12)
+    return Rs, cam, r
+
+
+def _median(a) -> float:
+    """The median of a non-empty 1-D array (as numpy's, without its overhead for a few dozen values)."""
+    s = np.sort(a)
+    h = len(s) // 2
+    return float(s[h]) if len(s) % 2 else 0.5 * float(s[h - 1] + s[h])
 
 
 def _fit_frames(frames, R0s, lens: Camera, allowed, *, fit_focal: bool, fit_distortion: bool,
@@ -114,48 +231,49 @@ def _fit_frames(frames, R0s, lens: Camera, allowed, *, fit_focal: bool, fit_dist
     """Least squares of one camera and one attitude per frame, with iterative clipping (pooled robust sigma).
 
     `frames` is a list of (det_xy (n_j, 2), ref (n_j, 3)); `allowed` a list of bool masks. Loops over frames
-    in Python (a handful). Returns (rotations, lens, inliers, residuals, p, free, model).
+    in Python (a handful). Returns (rotations, lens, inliers, residuals, model, camera vector).
     """
-    from scipy.optimize import least_squares
-
-    model, p = _camera_model(R0s, lens)
     m = len(frames)
     free = np.concatenate([np.ones(3 * m, dtype=bool),
                            [fit_focal, fit_distortion, fit_principal_point, fit_principal_point]])
+    model = _CameraModel(frames, lens, free)
+    Rs, cam = [np.asarray(R, dtype=float) for R in R0s], model.start()
     inl = [a.copy() for a in allowed]
+    everything = [np.ones(len(xy), dtype=bool) for xy, _ in frames]
 
-    def solve(masks, p_start):
-        def fun(q):
-            pp = p_start.copy()
-            pp[free] = q
-            return _stacked_residuals(model, pp, frames, masks)
-
-        n_res = 2 * sum(int(mk.sum()) for mk in masks)
-        sol = least_squares(fun, p_start[free], method="lm" if n_res >= free.sum() else "trf", x_scale="jac")
-        out = p_start.copy()
-        out[free] = sol.x
+    def residuals(Rs, cam):
+        r, _ = model.residuals(Rs, cam, everything, jac=False)
+        out, k = [], 0
+        for xy, _ in frames:
+            out.append(-r[k:k + 2 * len(xy)].reshape(-1, 2))
+            k += 2 * len(xy)
         return out
 
-    def residuals(p):
-        Rs, ln = model(p)
-        return [xy - ln.vectors_to_pixels(ref @ R.T) for (xy, ref), R in zip(frames, Rs)]
-
+    behind = [int(np.count_nonzero(ref @ R[2] <= 0)) for (_, ref), R in zip(frames, Rs)]
+    if any(behind):
+        raise ParameterError(f"{sum(behind)} of the matched catalogue stars are behind the camera under the starting "
+                             "attitude `R0`: it must point the camera near the stars")
     for _ in range(max_iter):
         n_in = sum(int(k.sum()) for k in inl)
         if 2 * n_in < free.sum():
             raise SolveError(f"too few stars to fit: {n_in} for {int(free.sum())} parameters")
-        p = solve(inl, p)
-        res = residuals(p)
+        Rs, cam, r_fit = _levenberg_marquardt(model, Rs, cam, inl)
+        if all(np.count_nonzero(k) == len(k) for k in inl):  # the fit's residuals are those of every star
+            res, k0 = [], 0
+            for xy, _ in frames:
+                res.append(-r_fit[k0:k0 + 2 * len(xy)].reshape(-1, 2))
+                k0 += 2 * len(xy)
+        else:
+            res = residuals(Rs, cam)
         norm = [np.hypot(r[:, 0], r[:, 1]) for r in res]
         if not np.isfinite(clip):
             break
-        sig = np.median(np.concatenate([nm[k] for nm, k in zip(norm, inl)])) / RAYLEIGH_MEDIAN
+        sig = _median(np.concatenate([nm[k] for nm, k in zip(norm, inl)])) / RAYLEIGH_MEDIAN
         new = [a & (nm <= max(clip * sig, clip_floor_px)) for a, nm in zip(allowed, norm)]
         if min(int(k.sum()) for k in new) < 3 or all(np.array_equal(a, b) for a, b in zip(new, inl)):
             break
         inl = new
-    Rs, ln = model(p)
-    return Rs, ln, inl, residuals(p), p, free, model
+    return Rs, model.lens(cam), inl, res, model, cam
 
 
 def fit_camera(det_xy, ref_vectors, R0, lens: Camera, *, fit_focal: bool = True, fit_distortion: bool = True,
@@ -201,17 +319,15 @@ def fit_camera(det_xy, ref_vectors, R0, lens: Camera, *, fit_focal: bool = True,
     lens = check_attitude_camera(lens)
     det_xy = np.asarray(det_xy, dtype=float).reshape(-1, 2)
     ref = check_points("ref_vectors", ref_vectors, 3)
+    check_finite("det_xy", det_xy)
+    check_finite("ref_vectors", ref)
     n = len(det_xy)
     allowed = np.ones(n, dtype=bool) if fit_mask is None else np.asarray(fit_mask, dtype=bool)
-    Rs, ln, inl, res, _, _, _ = _fit_frames([(det_xy, ref)], [np.asarray(R0, dtype=float)], lens, [allowed],
-                                            fit_focal=fit_focal, fit_distortion=fit_distortion,
-                                            fit_principal_point=False, clip=clip, clip_floor_px=clip_floor_px,
-                                            max_iter=max_iter)
+    Rs, ln, inl, res, _, _ = _fit_frames([(det_xy, ref)], [np.asarray(R0, dtype=float)], lens, [allowed],
+                                         fit_focal=fit_focal, fit_distortion=fit_distortion,
+                                         fit_principal_point=False, clip=clip, clip_floor_px=clip_floor_px,
+                                         max_iter=max_iter)
     return Rs[0], ln, inl[0], res[0]
-
-
-#: finite-difference steps for the covariance: rotation (rad), df (relative), k1, principal point (px)
-_COV_STEPS = (1e-6, 1e-6, 1e-4, 1e-2)
 
 
 @dataclasses.dataclass
@@ -401,11 +517,11 @@ def calibrate_camera(frames, shape=None, *, lens: Camera | None = None, fov_deg=
 
     Notes
     -----
-    Parameters: a rotation vector per frame (3 m), f, k1, cx, cy; Levenberg-
-    Marquardt (:func:`scipy.optimize.least_squares`) on the pixel residuals,
+    Parameters: a small rotation per frame (3 m), f, k1, cx, cy;
+    Levenberg-Marquardt with the analytic Jacobian on the pixel residuals,
     clipping as in :func:`fit_camera` but with one sigma for all frames (a
-    frame must keep 3 stars). Uncertainties from the central-difference
-    Jacobian at the solution; they assume white, equal per-axis errors.
+    frame must keep 3 stars). Uncertainties from the same Jacobian at the
+    solution; they assume white, equal per-axis errors.
     A shift of the principal point is nearly a rotation of every frame; it
     is told apart by the projection's curvature and the distortion, so its
     uncertainty is a few px for ~15 stars per frame at 0.05 px.
@@ -451,25 +567,18 @@ def calibrate_camera(frames, shape=None, *, lens: Camera | None = None, fov_deg=
         R0s.append(R0)
     data = [(xy, ref) for xy, ref, _, _ in items]
     allowed = [np.ones(len(xy), dtype=bool) for xy, _ in data]
-    Rs, ln, inl, res, p, free, model = _fit_frames(
+    Rs, ln, inl, res, model, cam = _fit_frames(
         data, R0s, lens0, allowed, fit_focal=True, fit_distortion=fit_distortion,
         fit_principal_point=fit_principal_point, clip=clip, clip_floor_px=clip_floor_px, max_iter=max_iter)
     m = len(data)
-    # covariance from a central-difference Jacobian on the inliers at the solution
-    steps = np.concatenate([np.full(3 * m, _COV_STEPS[0]), [_COV_STEPS[1], _COV_STEPS[2], _COV_STEPS[3],
-                                                            _COV_STEPS[3]]])
+    free = model.free
+    # covariance from the analytic Jacobian on the inliers at the solution
     idx = np.flatnonzero(free)
-    J = np.empty((2 * sum(int(k.sum()) for k in inl), len(idx)))
-    for c, k in enumerate(idx):  # one column per parameter
-        dp = np.zeros_like(p)
-        dp[k] = steps[k]
-        J[:, c] = (_stacked_residuals(model, p + dp, data, inl) - _stacked_residuals(model, p - dp, data, inl)) / (
-            2 * steps[k])
-    r = _stacked_residuals(model, p, data, inl)
+    r, J = model.residuals(Rs, cam, inl)
     dof = len(r) - len(idx)
     s2 = float(r @ r) / dof if dof > 0 else float("nan")
     cov_free = np.linalg.pinv(J.T @ J) * s2
-    cov = np.full((len(p), len(p)), np.nan)
+    cov = np.full((len(free), len(free)), np.nan)
     cov[np.ix_(idx, idx)] = cov_free
     lcov = cov[3 * m:, 3 * m:].copy()
     lcov[0, :] *= lens0.focal_length_px  # df -> f in px

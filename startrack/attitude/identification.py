@@ -1,39 +1,56 @@
-"""Lost-in-space identification: the attitude from detections and a nominal field of view alone.
+"""Lost-in-space identification: the attitude from detections alone, with or without a field of view.
 
 Method (:func:`identify`)
 -------------------------
-1. The detections, brightest first, become camera-frame unit vectors with
-   the nominal focal length f0 = (W/2) / tan(FOV/2) and no distortion (or
-   through a calibrated camera, ``lens=``).
-2. A pair table of all catalogue pairs closer than the field diagonal (plus
-   the FOV tolerance), sorted by separation, is built on first use (about
-   0.1 s) and cached (:func:`startrack.attitude.starid.pair_table`).
-3. Triangles of the `n_brightest` detections are tried, those with the
-   brightest stars first. Each side is looked up in the pair table within
-   ``abs_tol + fov_tolerance * angle``, where ``abs_tol = sqrt(2) *
-   centroid_tolerance_px / f0`` covers the two centroid errors and
-   `fov_tolerance` a wrong nominal field of view. Consistent catalogue
-   triples must share one scale factor and the handedness of the detected
-   triangle (the triangle step of Mortari's pyramid algorithm).
-4. Each candidate (the attitudes of all candidates of a triangle come from
-   one batched SVD) must first place a fourth distinct catalogue star on one
-   of the 3 x `n_brightest` brightest detections (the pyramid star, checked
-   for all candidates at once with the k-d tree). Survivors are verified
-   against the whole field: the focal length is rescaled by the triangle's
-   scale, the attitude solved (Wahba), every catalogue star in the field
-   predicted and matched to the nearest detection within `match_radius_px`
-   (one to one), and the false-match probability computed
-   (:func:`startrack.attitude.false_match_probability`, with the number of
-   hypotheses tested so far as its Bonferroni factor). A candidate is
-   accepted when it is below `false_alarm` (default 1e-6) and at least
-   `min_matches` stars match. Otherwise the result says "not solved" and
-   why: a frame with too few catalogue stars, a wrong field of view or too
-   few detections never yields an invented solution.
-5. The accepted hypothesis is refined by :func:`startrack.attitude.track`.
+1. The `n_brightest` detections become camera-frame unit vectors through a
+   trial focal length (the nominal field of view, or with ``fov_deg=None``
+   each of a ladder of fields of view over the pattern database's range,
+   1.5 x apart, each covering +-25 %), or through a calibrated camera
+   (``lens=``).
+2. Every 4-star combination of them, those of the brightest stars first, is
+   a detected pattern: its five edge ratios (chords sorted, over the
+   longest; independent of the scale) are looked up in the pattern database
+   (:func:`startrack.attitude.patterns.pattern_database`, built once per
+   catalogue and cached on disk) within a tolerance from
+   `centroid_tolerance_px` and the field-of-view uncertainty.
+3. A catalogue pattern found must match the detected one in all six edges
+   for one of the 24 assignments of its stars, at one scale within
+   `fov_tolerance` of the trial field of view; the scale gives the focal
+   length. The attitudes of all candidates come from one batched SVD
+   (Wahba); a mirrored match does not fit a rotation and is dropped.
+4. A candidate must then place a fifth distinct catalogue star on one of
+   the 3 x `n_brightest` brightest detections (checked for all candidates at
+   once). Survivors are verified against the whole field: every catalogue
+   star predicted on the frame is matched to the nearest detection within
+   `match_radius_px` (a close double is one catalogue entry,
+   :meth:`startrack.attitude.ReferenceStars.blend`), the attitude re-solved
+   on every match, and two false-match probabilities computed, with the four
+   pattern stars left out (true by construction) and the number of
+   candidates generated so far, over every trial field of view, as a
+   Bonferroni factor: the global one
+   (:func:`startrack.attitude.false_match_probability`) and one with a local
+   detection density around each predicted star
+   (:func:`startrack.attitude.local_false_match_probability`), which a
+   cluster of stars cannot fool. Both must be below `false_alarm` and at
+   least `min_matches` stars must match.
+5. The accepted hypothesis is refined by :func:`startrack.attitude.track`
+   (focal length and k1); the refined solution must pass the local test
+   again and have an RMS residual below `max_rms_px` (chance matches spread
+   over the whole match radius; real ones sit within the centroid noise).
+   Otherwise the search goes on.
+
+Anything else is "not solved", with the reason: too few detections, no
+pattern found (too few catalogue stars in the field, or a wrong field of
+view), no hypothesis confirmed, or the time budget (`timeout_ms`) spent. A
+field of random points is rejected after the 4-star combinations of its
+brightest detections have been looked up once per trial field of view.
 
 References
 ----------
-Mortari, D. et al., "The Pyramid Star Identification Technique", Navigation 51 (3), 2004.
+Liebe, C. C., "Pattern recognition of star constellations for spacecraft
+applications", IEEE AES Magazine 8 (1), 31-39, 1993 (star patterns by
+their geometry). Mortari, D. et al., "The Pyramid Star Identification
+Technique", Navigation 51 (3), 2004 (a confirming star beyond the pattern).
 """
 
 from __future__ import annotations
@@ -50,29 +67,105 @@ from scipy.spatial import cKDTree
 from startrack._validate import check_frame_shape, check_nonnegative, check_positive
 from startrack.attitude.camera_fit import check_attitude_camera
 from startrack.attitude.estimation import solve_attitude, wahba_batch
-from startrack.attitude.matching import check_detections, false_match_probability, match_stars, predict_stars
+from startrack.attitude.matching import (
+    check_detections,
+    false_match_probability,
+    local_false_match_probability,
+    match_stars,
+    predict_stars,
+)
+from startrack.attitude.patterns import DEFAULT_FOV_RANGE, EDGES, PatternDatabase, pattern_database
 from startrack.attitude.reference import ReferenceStars, reference_stars
 from startrack.attitude.result import SolveResult, not_solved, result_from_fit
-from startrack.attitude.starid import pair_table, triangle_candidates
 from startrack.attitude.tracking import SearchRecord, track
 from startrack.camera import Camera
 from startrack.errors import ParameterError
-from startrack.sky import angular_separation
 
 log = logging.getLogger(__name__)
 
+#: ratio of consecutive trial fields of view when the field of view is unknown, and the tolerance of each
+FOV_LADDER_STEP = 1.5
+FOV_LADDER_TOLERANCE = 0.25
+_PERMS = np.array(list(itertools.permutations(range(4))))
+_EDGE_INDEX = {tuple(e): i for i, e in enumerate(EDGES.tolist())}
+#: for each assignment p of catalogue stars to detected stars 0..3, the catalogue edge of each detected edge
+_PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((p[i], p[j])))] for i, j in EDGES] for p in _PERMS])
+_COMBOS: dict = {}
 
-def _triangle_order(n):
-    """Triangles of n stars, those made of the brightest first (largest index ascending)."""
-    return sorted(itertools.combinations(range(n), 3), key=lambda t: (t[2], t[1], t[0]))
+
+def _combo_groups(n, n_extra=0):
+    """4-star combinations of the n brightest stars in batches by their faintest member (brightest first, about
+    15 or more each); then those of three of them with each of the next `n_extra` stars."""
+    g = _COMBOS.get((n, n_extra))
+    if g is None:
+        g, batch = [], []
+        for k in range(3, n):
+            batch += [(*c, k) for c in itertools.combinations(range(k), 3)]
+            if len(batch) >= 15 and not (k == n - 2 and k >= 7):
+                g.append(np.array(batch, dtype=np.int64))
+                batch = []
+        if batch:
+            g.append(np.array(batch, dtype=np.int64))
+        for k in range(n, n + n_extra):
+            g.append(np.array([(*c, k) for c in itertools.combinations(range(n), 3)], dtype=np.int64))
+        _COMBOS[(n, n_extra)] = g
+    return g
+
+
+def _query_keys(ratios, tol, bin_width):
+    """Keys of every bin within `tol` of each row of `ratios`: (row index, key) arrays."""
+    nb = int(np.ceil(1.0 / bin_width - 1e-9))
+    lo = np.clip(np.floor((ratios - tol[:, None]) / bin_width).astype(np.int64), 0, nb - 1)
+    hi = np.clip(np.floor((ratios + tol[:, None]) / bin_width).astype(np.int64), 0, nb - 1)
+    span = np.minimum(hi - lo, 2)
+    base = nb ** np.arange(5, dtype=np.int64)
+    row = np.arange(len(lo))
+    keys = lo @ base
+    for j in range(5):  # each ratio adds its further bins to every key so far
+        new_rows, new_keys = [row], [keys]
+        for o in (1, 2):
+            sel = span[row, j] >= o
+            new_rows.append(row[sel])
+            new_keys.append(keys[sel] + o * base[j])
+        row, keys = np.concatenate(new_rows), np.concatenate(new_keys)
+    return row, keys
+
+
+def _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radius_px, false_alarm, min_matches,
+                      n_brightest, n_extra, timeout_ms, max_rms_px, blend_px):
+    if fov_deg is not None:
+        check_positive("fov_deg", fov_deg)
+        if fov_deg >= 120:
+            raise ParameterError(f"`fov_deg` must be < 120 (a narrow-field pinhole camera), got {fov_deg!r}")
+    check_nonnegative("fov_tolerance", fov_tolerance)
+    if fov_tolerance >= 0.5:
+        raise ParameterError(f"`fov_tolerance` must be < 0.5 (relative), got {fov_tolerance!r}")
+    check_positive("centroid_tolerance_px", centroid_tolerance_px)
+    check_positive("match_radius_px", match_radius_px)
+    check_positive("false_alarm", false_alarm)
+    if not false_alarm < 1:
+        raise ParameterError(f"`false_alarm` must be a probability in (0, 1), got {false_alarm!r}")
+    if int(min_matches) != min_matches or min_matches < 4:
+        raise ParameterError(f"`min_matches` must be an integer >= 4, got {min_matches!r}")
+    if int(n_brightest) != n_brightest or n_brightest < 3:
+        raise ParameterError(f"`n_brightest` must be an integer >= 3, got {n_brightest!r}")
+    if n_extra is not None and (int(n_extra) != n_extra or n_extra < 0):
+        raise ParameterError(f"`n_extra` must be an integer >= 0, got {n_extra!r}")
+    if timeout_ms is not None:
+        check_positive("timeout_ms", timeout_ms, allow_inf=True)
+    if max_rms_px is not None:
+        check_positive("max_rms_px", max_rms_px)
+    check_nonnegative("blend_px", blend_px)
 
 
 def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: ReferenceStars | None = None,
-             mag_limit: float = 6.5, epoch=None, n_brightest: int = 12, fov_tolerance: float = 0.01,
+             mag_limit: float = 6.5, epoch=None, n_brightest: int = 10, n_extra: int | None = None,
+             fov_tolerance: float = 0.12,
              centroid_tolerance_px: float = 1.0, match_radius_px: float = 3.0, min_matches: int = 6,
              false_alarm: float = 1e-6, max_candidates: int = 500, min_side_px: float = 20.0, refine: bool = True,
-             fit_mask=None, **track_kw) -> SolveResult:
-    """Lost-in-space identification: attitude from detections and a nominal field of view alone.
+             fit_mask=None, timeout_ms=None, database: PatternDatabase | None = None, fov_range=None,
+             max_rms_px=None, blend_px: float = 1.0, **track_kw) -> SolveResult:
+    """Lost-in-space identification: attitude from detections and, when known, a nominal field of view.
 
     Parameters
     ----------
@@ -81,188 +174,387 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
         match indices refer to rows of `xy`).
     shape : (int, int)
         Frame shape (H, W).
-    fov_deg : float
-        Nominal horizontal field of view, degrees (outer pixel edges).
-        May be None when `lens` is given.
+    fov_deg : float or None
+        Nominal horizontal field of view, degrees (outer pixel edges). None:
+        unknown, found from the scale-free patterns over the database's range
+        (``SolveResult.fov_deg`` reports it), or taken from `lens`.
     lens : Camera, optional
         A calibrated camera (e.g. ``calibrate_camera(...).lens``; square
-        pixels, at most the radial term k1): the
-        detections are unprojected through it (distortion and principal point
-        included), and the refinement fits the attitude only (see
-        :func:`track`). If `fov_deg` is given too, the two must agree within
-        `fov_tolerance`.
+        pixels, at most the radial term k1): the detections are unprojected
+        through it (distortion and principal point included), and the
+        refinement fits the attitude only (see :func:`track`). If `fov_deg`
+        is given too, the two must agree within `fov_tolerance`.
     stars : ReferenceStars, optional
         Default :func:`reference_stars` (BSC to `mag_limit` at `epoch`).
     mag_limit : float, optional
         Faintest catalogue magnitude; default 6.5.
     epoch : float, optional
         Frame epoch, decimal years, for proper motion; default none (J2000).
+        It moves the verification stars only: the pattern database does not
+        depend on it.
     n_brightest : int, optional
-        Detections used to form triangles; default 12.
+        Detections whose 4-star combinations are looked up; default 10 (210 patterns; 3 is taken as 4).
+    n_extra : int, optional
+        Then each of the next `n_extra` detections with three of the
+        `n_brightest` (120 patterns each for 10), for fields where false
+        detections crowd the brightest; default 4 with `fov_deg` or `lens`
+        given, 0 without (every extra star costs one pass per trial field
+        of view, and the time of rejecting a field without stars).
     fov_tolerance : float, optional
-        Relative error of `fov_deg` tolerated; default 0.01 (1%).
+        Relative error of `fov_deg` tolerated; default 0.12 (12 %).
     centroid_tolerance_px : float, optional
-        Centroid (and distortion) error tolerated on each star in the
-        triangle lookup, pixels; default 1.
+        Centroid (and distortion) error tolerated on each pattern star, pixels; default 1.
     match_radius_px : float, optional
         Radius for verification matches, pixels; default 3.
     min_matches : int, optional
         Fewest matched catalogue stars for a solution; default 6.
     false_alarm : float, optional
-        Largest accepted false-match probability; default 1e-6.
+        Largest accepted false-match probability, in (0, 1); default 1e-6.
     max_candidates : int, optional
-        Catalogue triples verified per detected triangle, best-fitting first.
+        Catalogue patterns verified per detected pattern, best-fitting first.
     min_side_px : float, optional
-        Skip triangles with a side shorter than this, pixels.
+        Skip detected patterns with an edge shorter than this, pixels; default 20.
     refine : bool, optional
         Run :func:`track` (focal length and distortion fit) on the accepted
         hypothesis; default True.
     fit_mask : array_like of bool (n,), optional
         Detections allowed in the refinement fit.
+    timeout_ms : float, optional
+        Time budget of the search, milliseconds (> 0); default none. When it
+        is spent the result is "not solved" with reason "time budget spent".
+    database : PatternDatabase, optional
+        The pattern database of `stars`; default :func:`pattern_database` for `fov_range`.
+    fov_range : (float, float), optional
+        Range of horizontal fields of view of the default database, degrees;
+        default (5, 30), or +-30 % around a `fov_deg` outside it.
+    max_rms_px : float, optional
+        Largest RMS residual (both axes) of an accepted refined solution,
+        pixels; default `match_radius_px` / 3.
+    blend_px : float, optional
+        Catalogue stars closer than this on the frame are one star
+        (:meth:`ReferenceStars.blend`), pixels; default 1. 0 turns it off.
     **track_kw
         Passed to :func:`track` (iterations, clip, fit_distortion, ...).
 
     Returns
     -------
     SolveResult
-        ``solved`` False with a `reason` when no hypothesis passes: too few
-        detections, too few catalogue stars in the field, a wrong field of
-        view.
+        ``solved`` False with a `reason` when no hypothesis passes. ``p_false``
+        is the global false-match probability of the refined solution; the
+        local (cluster-robust) one was below `false_alarm` too.
 
     Raises
     ------
     ParameterError
-        A parameter out of range.
+        A parameter out of range, or `fov_deg` outside the range of a given `database`.
     ShapeError
         `xy` is not (n, 2).
     """
     t0 = time.perf_counter()
     h, w = check_frame_shape("shape", shape)
     xy = check_detections(xy)
+    _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radius_px, false_alarm, min_matches,
+                      n_brightest, n_extra, timeout_ms, max_rms_px, blend_px)
+    deadline = np.inf if timeout_ms is None else t0 + float(timeout_ms) / 1000.0
     if lens is not None:
         lens = check_attitude_camera(lens, (h, w))
-        if fov_deg is None:
-            fov_deg = lens.fov_deg(distortion=True)
-    elif fov_deg is None:
-        raise ParameterError("give `fov_deg` (nominal field of view, degrees) or a calibrated `lens`, got neither")
-    check_positive("fov_deg", fov_deg)
-    if fov_deg >= 120:
-        raise ParameterError(f"`fov_deg` must be < 120 (a narrow-field pinhole camera), got {fov_deg!r}")
-    check_nonnegative("fov_tolerance", fov_tolerance)
-    if fov_tolerance >= 0.5:
-        raise ParameterError(f"`fov_tolerance` must be < 0.5 (relative), got {fov_tolerance!r}")
-    check_positive("centroid_tolerance_px", centroid_tolerance_px)
-    check_positive("match_radius_px", match_radius_px)
-    check_positive("false_alarm", false_alarm)
-    if int(min_matches) != min_matches or min_matches < 4:
-        raise ParameterError(f"`min_matches` must be an integer >= 4, got {min_matches!r}")
-    if int(n_brightest) != n_brightest or n_brightest < 3:
-        raise ParameterError(f"`n_brightest` must be an integer >= 3, got {n_brightest!r}")
-    if lens is not None and abs(lens.fov_deg(distortion=True) / fov_deg - 1.0) > fov_tolerance:
-        raise ParameterError(f"`lens` has a field of view of {lens.fov_deg(distortion=True):.4f} deg, "
-                             f"`fov_deg`={fov_deg!r} differs by more than `fov_tolerance`={fov_tolerance!r}")
+        lens_fov = lens.fov_deg(distortion=True)
+        if fov_deg is not None and abs(lens_fov / fov_deg - 1.0) > fov_tolerance:
+            raise ParameterError(f"`lens` has a field of view of {lens_fov:.4f} deg, "
+                                 f"`fov_deg`={fov_deg!r} differs by more than `fov_tolerance`={fov_tolerance!r}")
+        fov_deg = lens_fov
+    max_rms = float(match_radius_px) / 3.0 if max_rms_px is None else float(max_rms_px)
     if stars is None:
         stars = reference_stars(mag_limit=mag_limit, epoch=epoch)
+    if database is None:
+        if fov_range is None:
+            lo, hi = DEFAULT_FOV_RANGE
+            fov_range = (lo, hi) if fov_deg is None or lo <= fov_deg <= hi else (
+                max(fov_deg / 1.3, 0.5), min(fov_deg * 1.3, 60.0))
+        database = pattern_database(stars, fov_range=fov_range)
+    elif database.meta["n_stars"] != len(stars) or database.meta["catalog_key"] != stars.catalog_key:
+        raise ParameterError(f"`database` was built for catalogue {database.meta['catalog_key']!r} "
+                             f"({database.meta['n_stars']} stars), not for `stars` ({stars.catalog_key!r}, "
+                             f"{len(stars)} stars)")
+    db_lo, db_hi = database.fov_range
+    if fov_deg is not None and not db_lo / 1.05 <= fov_deg <= db_hi * 1.05:
+        raise ParameterError(f"`fov_deg`={fov_deg:g} is outside the pattern database's range {db_lo:g}-{db_hi:g} "
+                             "deg; build one for it (`fov_range=`, or `startrack database build --fov-range`)")
     good = np.all(np.isfinite(xy), axis=1)
     det_index = np.flatnonzero(good)
     det_xy = xy[good]
     n_det = len(det_xy)
     base = dict(n_detections=n_det, shape=(h, w), epoch=stars.epoch)
     if n_det < 3:
-        return not_solved(f"only {n_det} stars detected: too few to identify (at least 3, better "
-                           f"`min_matches`={min_matches})", **base)
+        return not_solved(f"only {n_det} stars detected: too few to identify (at least 4, better "
+                          f"`min_matches`={min_matches})", **base)
     if n_det < min_matches:
         return not_solved(f"only {n_det} stars detected; at least `min_matches`={min_matches} are needed", **base)
-    fixed = lens is not None
-    lens0 = lens if fixed else Camera.from_fov(fov_deg, (h, w))
-    f0 = lens0.focal_length_px
-    det_v = lens0.pixels_to_vectors(det_xy)
-    # undistorted normalised coordinates (u, v) of the detections
-    det_uv = det_v[:, :2] / det_v[:, 2:] if fixed else (det_xy - [lens0.cx, lens0.cy]) / f0
-    max_angle = 2.0 * lens0.half_diagonal() * (1.0 + fov_tolerance) + 4.0 * centroid_tolerance_px / f0
-    table = pair_table(stars.vectors, max_angle)
-    abs_tol = np.sqrt(2.0) * centroid_tolerance_px / f0
-    tree = cKDTree(det_xy)
-    area = float(h * w)
-    nb = min(int(n_brightest), n_det)
-    n_check = min(3 * int(n_brightest), n_det)
-    n_hyp = 0
-    best = (0, 0, 1.0)  # matches, predicted, p of the best rejected hypothesis
-    cat_v = stars.vectors
-    for tri in _triangle_order(nb):
-        dv = det_v[list(tri)]
-        sides = np.array([angular_separation(dv[0], dv[1]), angular_separation(dv[0], dv[2]),
-                          angular_separation(dv[1], dv[2])])
-        if sides.min() * f0 < min_side_px or sides.max() > max_angle:
-            continue
-        triples, scale, _ = triangle_candidates(table, dv, abs_tol=abs_tol, scale_tolerance=fov_tolerance,
-                                                max_candidates=max_candidates)
-        if len(triples) == 0:
-            continue
-        # Wahba for all candidates at once, the triangle rescaled by each candidate's scale factor
-        uv = det_uv[list(tri)]
-        body = np.concatenate([uv[None] * scale[:, None, None], np.ones((len(scale), 3, 1))], axis=2)
-        body /= np.linalg.norm(body, axis=2, keepdims=True)
-        R_all = wahba_batch(body, cat_v[triples])
-        # pyramid check, vectorised over candidates: how many of the 3 n_brightest brightest detections
-        # land on a catalogue star; a candidate needs a fourth star beyond its own triangle to be verified
-        uv_b = det_uv[:n_check]
-        vb = np.concatenate([uv_b[None] * scale[:, None, None], np.ones((len(scale), n_check, 1))], axis=2)
-        vb /= np.linalg.norm(vb, axis=2, keepdims=True)
-        sky = np.einsum("mji,mnj->mni", R_all, vb)  # R^T b for each candidate m, detection n
-        chord = 2.0 * np.sin(0.5 * match_radius_px / f0)
-        d_sky, i_sky = stars.tree.query(sky.reshape(-1, 3), k=1, distance_upper_bound=chord)
-        # distinct catalogue stars hit per candidate (two detections of one star count once)
-        hit = np.where(np.isfinite(d_sky), i_sky, -1).reshape(len(scale), n_check)
-        hit = np.sort(hit, axis=1)
-        n_bright = ((hit[:, 1:] != hit[:, :-1]) & (hit[:, 1:] >= 0)).sum(axis=1) + (hit[:, 0] >= 0)
-        n_hyp_done = n_hyp
-        for m in np.flatnonzero(n_bright >= 4):
-            n_hyp = n_hyp_done + m + 1
-            lens = lens0 if fixed else lens0.replace(focal_length_px=f0 / scale[m])
-            R = R_all[m]
-            rows, pred = predict_stars(stars, R, lens)
-            pi, dj, _ = match_stars(pred, det_xy, match_radius_px, det_tree=tree)
-            k = len(pi)
-            if k < 4:
-                continue
-            # re-solve on every match (scale from the matched pairs), then verify again
-            bm = lens.pixels_to_vectors(det_xy[dj])
-            rm = cat_v[rows[pi]]
-            R2, _, _ = solve_attitude(bm, rm, clip=np.inf)
-            rows, pred = predict_stars(stars, R2, lens)
-            pi2, dj2, _ = match_stars(pred, det_xy, match_radius_px, det_tree=tree)
-            if len(pi2) >= k:
-                R, pi, dj, k = R2, pi2, dj2, len(pi2)
-            pf = false_match_probability(k, len(rows), n_det, area, match_radius_px, n_fixed=3, n_trials=n_hyp)
-            if (k, -pf) > (best[0], -best[2]):
-                best = (k, len(rows), pf)
-            if k >= min_matches and pf <= false_alarm:
-                log.debug("accepted hypothesis %d: triangle %s, %d matches, p_false %.3g", n_hyp, tri, k, pf)
-                if not refine:
-                    res = det_xy[dj] - pred[pi]
-                    inl = np.ones(k, dtype=bool)
-                    return result_from_fit(R, lens, det_xy[dj], det_index[dj], rows[pi], stars, inl, res,
-                                           match_radius_px, len(rows), n_det, n_hyp, 3, min_matches, false_alarm, t0,
-                                           n_hyp)
-                mask = None if fit_mask is None else np.asarray(fit_mask, dtype=bool)
-                kw = dict(match_radius_px=match_radius_px, min_matches=min_matches, false_alarm=false_alarm)
-                kw.update(track_kw)
-                cam = dict(lens=lens) if fixed else dict(focal_length_px=lens.focal_length_px)
-                search = SearchRecord(n_trials=n_hyp, n_fixed=3, n_hypotheses=n_hyp, t0=t0)
-                return track(xy, (h, w), R, stars=stars, fit_mask=mask, search=search, **cam, **kw)
-        n_hyp = n_hyp_done + len(triples)
-    if n_hyp == 0:
-        reason = (f"no triangle of the {nb} brightest detections matches the catalogue (V <= {stars.mag_limit:g}) "
-                  f"at `fov_deg`={fov_deg:g} +- {100 * fov_tolerance:g}%: wrong field of view, or too few "
-                  "catalogue stars in the field")
-    elif best[0] == 0:
-        reason = (f"no attitude hypothesis passed ({n_hyp} tested): none was confirmed by a fourth catalogue star "
-                  f"(V <= {stars.mag_limit:g}) among the {n_check} brightest detections. Too few catalogue stars in "
-                  "the field, or a wrong field of view")
+    if fov_deg is None:
+        n_guess = max(1, int(np.ceil(np.log(db_hi / db_lo) / np.log(FOV_LADDER_STEP))))
+        mid = np.sqrt(db_lo * db_hi)
+        ladder = mid * FOV_LADDER_STEP ** (np.arange(n_guess) - (n_guess - 1) / 2.0)
+        guesses = [(float(g), FOV_LADDER_TOLERANCE) for g in ladder[np.argsort(np.abs(np.log(ladder / mid)))]]
     else:
-        reason = (f"no attitude hypothesis passed ({n_hyp} tested): the best matched {best[0]} of {best[1]} predicted "
-                  f"catalogue stars (V <= {stars.mag_limit:g}), false-match probability {best[2]:.3g}; needed "
-                  f">= {min_matches} matches and probability <= {false_alarm:g}. Too few catalogue stars in the "
-                  "field, or a wrong field of view")
+        # a calibrated lens fixes the scale: only centroid and catalogue errors remain
+        guesses = [(float(fov_deg), min(float(fov_tolerance), 0.02) if lens is not None else float(fov_tolerance))]
+    search = _Search(xy, det_xy, det_index, (h, w), stars, database, lens, guesses,
+                     n_brightest=max(int(n_brightest), 4),
+                     n_extra=(0 if fov_deg is None else 4) if n_extra is None else int(n_extra),
+                     ctol=float(centroid_tolerance_px), radius=float(match_radius_px), min_matches=int(min_matches),
+                     false_alarm=float(false_alarm), max_candidates=int(max_candidates),
+                     min_side_px=float(min_side_px), refine=refine, fit_mask=fit_mask, max_rms=max_rms,
+                     blend_px=float(blend_px), track_kw=track_kw, t0=t0, deadline=deadline)
+    res = search.run()
+    if res is not None:
+        return res
+    n_hyp = search.n_hyp
+    fov_text = (f"`fov_deg`={fov_deg:g} +- {100 * fov_tolerance:g}%" if fov_deg is not None else
+                f"any field of view in {db_lo:g}-{db_hi:g} deg")
+    if search.timed_out:
+        reason = (f"time budget spent (`timeout_ms`={timeout_ms:g}) after {n_hyp} hypotheses; not solved")
+    elif n_hyp == 0:
+        reason = (f"no 4-star pattern of the {min(n_brightest, n_det)} brightest detections matches the catalogue "
+                  f"(V <= {stars.mag_limit:g}) at {fov_text}: wrong field of view, or too few catalogue stars in "
+                  "the field")
+    elif search.best[0] == 0:
+        reason = (f"no attitude hypothesis passed ({n_hyp} tested, {fov_text}): none was confirmed by a fifth "
+                  f"catalogue star (V <= {stars.mag_limit:g}) among the brightest detections. Too few catalogue "
+                  "stars in the field, or a wrong field of view")
+    else:
+        k, npred, pf, why = search.best
+        reason = (f"no attitude hypothesis passed ({n_hyp} tested, {fov_text}): the best matched {k} of {npred} "
+                  f"predicted catalogue stars (V <= {stars.mag_limit:g}), false-match probability {pf:.3g}{why}; "
+                  f"needed >= {min_matches} matches and probability <= {false_alarm:g}. Too few catalogue stars "
+                  "in the field, or a wrong field of view")
     return not_solved(reason, **base, n_hypotheses=n_hyp, time_s=time.perf_counter() - t0)
+
+
+class _Search:
+    """The state of one lost-in-space search (see :func:`identify`)."""
+
+    def __init__(self, xy, det_xy, det_index, shape, stars, database, lens, guesses, *, n_brightest, n_extra, ctol,
+                 radius,
+                 min_matches, false_alarm, max_candidates, min_side_px, refine, fit_mask, max_rms, blend_px,
+                 track_kw, t0, deadline):
+        self.xy, self.det_xy, self.det_index, self.shape = xy, det_xy, det_index, shape
+        self.stars, self.db, self.lens, self.guesses = stars, database, lens, guesses
+        self.nb = min(n_brightest, len(det_xy))
+        self.n_extra = min(n_extra, len(det_xy) - self.nb)
+        self.n_check = min(3 * n_brightest, len(det_xy))
+        self.ctol, self.radius, self.min_matches, self.false_alarm = ctol, radius, min_matches, false_alarm
+        self.max_candidates, self.min_side_px, self.refine = max_candidates, min_side_px, refine
+        self.fit_mask, self.max_rms, self.blend_px, self.track_kw = fit_mask, max_rms, blend_px, track_kw
+        self.t0, self.deadline = t0, deadline
+        self.tree = cKDTree(det_xy)
+        self.area = float(shape[0] * shape[1])
+        self.local_r = 0.04 * (shape[0] + shape[1])
+        self.n_hyp = 0
+        self.best = (0, 0, 1.0, "")
+        self.timed_out = False
+        self._cams = {}
+
+    def _camera(self, fov):
+        """Trial camera, normalised coordinates and unit vectors of the detections for a trial FOV."""
+        c = self._cams.get(fov)
+        if c is None:
+            if self.lens is not None:
+                cam = self.lens
+                v = cam.pixels_to_vectors(self.det_xy)
+                uv = v[:, :2] / v[:, 2:]
+            else:
+                cam = Camera.from_fov(fov, self.shape)
+                uv = (self.det_xy - [cam.cx, cam.cy]) / cam.focal_length_px
+                v = np.concatenate([uv, np.ones((len(uv), 1))], axis=1)
+                v /= np.linalg.norm(v, axis=1, keepdims=True)
+            c = (cam, uv, v)
+            self._cams[fov] = c
+        return c
+
+    def run(self):
+        for combos in _combo_groups(self.nb, self.n_extra):
+            for fov, tol in self.guesses:
+                if time.perf_counter() > self.deadline:
+                    self.timed_out = True
+                    return None
+                res = self._try(combos, fov, tol)
+                if res is not None:
+                    return res
+        return None
+
+    def _candidates(self, combos, fov, tol):
+        """Catalogue patterns matching the detected `combos` at trial `fov` +- `tol`, with their attitudes."""
+        cam, uv, v = self._camera(fov)
+        f0 = cam.focal_length_px
+        db, cat_v = self.db, self.stars.vectors
+        dv = v[combos]  # (c, 4, 3)
+        E = np.linalg.norm(dv[:, EDGES[:, 0]] - dv[:, EDGES[:, 1]], axis=2)  # (c, 6) chords
+        Es = np.sort(E, axis=1)
+        ok = Es[:, 0] * f0 >= self.min_side_px
+        if not ok.any():
+            return None
+        combos, E, Es = combos[ok], E[ok], Es[ok]
+        L = Es[:, 5]
+        ratios = Es[:, :5] / L[:, None]
+        # tolerance: the centroid errors on the chords, and how a focal length off by `tol` bends the
+        # ratios through the projection (second order in the off-axis angle theta: at most 0.52 |1 - (1 + tol)^-2|
+        # theta^2 for any four points of the frame, by simulation, for tol in [-0.25, 0.25] and FOV 11-28 deg)
+        theta = np.arctan(np.linalg.norm(uv[combos], axis=2).max(axis=1))
+        e_c = 2.0 * np.sqrt(2.0) * self.ctol / (L * f0) + 0.6 * abs(1.0 - (1.0 + tol) ** -2) * theta**2 + 0.002
+        row, keys = _query_keys(ratios, e_c, db.bin_width)
+        qi, prow = db.lookup(keys)
+        ci = row[qi]
+        # the scale first (from the stored longest edge), then the stars' own edges
+        keep = np.abs(db.longest[prow] / L[ci] - 1.0) <= tol + 2.0 * e_c[ci]
+        ci, prow = ci[keep], prow[keep]
+        if len(ci) == 0:
+            return None
+        pats = db.patterns[prow]
+        pv = cat_v[pats]  # (m, 4, 3)
+        Ec = np.linalg.norm(pv[:, EDGES[:, 0]] - pv[:, EDGES[:, 1]], axis=2)
+        Ecs = np.sort(Ec, axis=1)
+        Lc = Ecs[:, 5]
+        s = Lc / L[ci]
+        # scale within the tolerance, and the sorted ratios close (necessary for any assignment of the stars)
+        keep = (np.abs(s - 1.0) <= tol + e_c[ci]) & (
+            np.abs(Ecs[:, :5] / Lc[:, None] - ratios[ci]).max(axis=1) <= e_c[ci])
+        if not keep.any():
+            return None
+        ci, pats, pv, Ec, Lc, s = ci[keep], pats[keep], pv[keep], Ec[keep], Lc[keep], s[keep]
+        # the six edges under each assignment of catalogue to detected stars
+        mis = np.abs(Ec[:, _PERM_EDGES] / Lc[:, None, None] - (E[ci] / L[ci, None])[:, None, :]).max(axis=2)
+        best = np.argmin(mis, axis=1)
+        mis = mis[np.arange(len(mis)), best]
+        keep = mis <= e_c[ci]
+        if not keep.any():
+            return None
+        ci, pats, pv, s, Lc, mis, best = ci[keep], pats[keep], pv[keep], s[keep], Lc[keep], mis[keep], best[keep]
+        # best fit first within each detected pattern, at most max_candidates each, detected patterns in order
+        order = np.lexsort((mis, ci))
+        ci, pats, pv, s, Lc, best = ci[order], pats[order], pv[order], s[order], Lc[order], best[order]
+        rank = np.arange(len(ci)) - np.searchsorted(ci, ci, side="left")
+        keep = rank < self.max_candidates
+        ci, pats, pv, s, Lc, best = ci[keep], pats[keep], pv[keep], s[keep], Lc[keep], best[keep]
+        perm = _PERMS[best]
+        ref = np.take_along_axis(pv, perm[:, :, None], axis=1)
+        pats = np.take_along_axis(pats, perm, axis=1)
+        # s = catalogue / measured chord: the true focal length is about f0 / s
+        body = np.concatenate([uv[combos[ci]] * s[:, None, None], np.ones((len(s), 4, 1))], axis=2)
+        body /= np.linalg.norm(body, axis=2, keepdims=True)
+        R = wahba_batch(body, ref)
+        resid = np.linalg.norm(np.einsum("mji,mnj->mni", R, body) - ref, axis=2).max(axis=1)
+        good = resid <= 2.0 * e_c[ci] * Lc + 3.0 * self.ctol * s / f0
+        # ci (sorted): the detected pattern of every candidate generated, for the trial count
+        return cam, combos, ci[good], pats[good], s[good], R[good], ci
+
+    def _try(self, combos, fov, tol):
+        got = self._candidates(combos, fov, tol)
+        if got is None:
+            return None
+        cam, combos, ci, pats, s, R_all, generated = got
+        n_before = self.n_hyp
+        self.n_hyp += len(generated)
+        if len(ci) == 0:
+            return None
+        f0 = cam.focal_length_px
+        stars = self.stars
+        # a fifth distinct catalogue star among the brightest detections, for all candidates at once
+        _, uv, _ = self._camera(fov)
+        uv_b = uv[: self.n_check]
+        vb = np.concatenate([uv_b[None] * s[:, None, None], np.ones((len(s), self.n_check, 1))], axis=2)
+        vb /= np.linalg.norm(vb, axis=2, keepdims=True)
+        sky = np.einsum("mji,mnj->mni", R_all, vb)
+        chord = 2.0 * np.sin(0.5 * self.radius * s.max() / f0)
+        d_sky, i_sky = stars.tree.query(sky.reshape(-1, 3), k=1, distance_upper_bound=chord)
+        hit = np.where(np.isfinite(d_sky), i_sky, -1).reshape(len(s), self.n_check)
+        hit = np.sort(hit, axis=1)
+        n_hit = ((hit[:, 1:] != hit[:, :-1]) & (hit[:, 1:] >= 0)).sum(axis=1) + (hit[:, 0] >= 0)
+        # hypotheses tested up to each candidate: those of the earlier and the same detected patterns
+        n_trials_at = n_before + np.searchsorted(generated, ci, side="right")
+        for m in np.flatnonzero(n_hit >= 5):
+            n_trials = int(n_trials_at[m])
+            if time.perf_counter() > self.deadline:
+                self.timed_out = True
+                return None
+            lens = cam if self.lens is not None else cam.replace(focal_length_px=f0 / s[m])
+            res = self._verify(R_all[m], lens, pats[m], n_trials)
+            if res is not None:
+                log.debug("accepted a hypothesis of %d: combination %s, FOV %.3f deg", n_trials, combos[ci[m]],
+                          res.fov_deg)
+                return res
+        return None
+
+    def _verify(self, R, lens, pattern, n_trials):
+        """Verify one hypothesis on the whole field; the refined SolveResult, or None to go on searching."""
+        det_xy, tree = self.det_xy, self.tree
+        stars, rows_map = self.stars.blend(self.blend_px / lens.focal_length_px) if self.blend_px > 0 else (
+            self.stars, np.arange(len(self.stars)))
+        fixed_rows = rows_map[pattern]
+        rows, pred = predict_stars(stars, R, lens)
+        pi, dj, _ = match_stars(pred, det_xy, self.radius, det_tree=tree)
+        k = len(pi)
+        if k < 5:
+            return None
+        # re-solve on every match (scale from the matched pairs), then verify again
+        R2, _, _ = solve_attitude(lens.pixels_to_vectors(det_xy[dj]), stars.vectors[rows[pi]], clip=np.inf)
+        rows2, pred2 = predict_stars(stars, R2, lens)
+        pi2, dj2, _ = match_stars(pred2, det_xy, self.radius, det_tree=tree)
+        if len(pi2) >= k:
+            R, rows, pred, pi, dj, k = R2, rows2, pred2, pi2, dj2, len(pi2)
+        # the radius the refinement will shrink to (as :func:`track` does: 5 x the RMS residual, 1 px at least):
+        # true matches stay inside it, chance matches spread over the whole match radius and do not
+        rms = float(np.sqrt(np.mean(np.sum((det_xy[dj] - pred[pi]) ** 2, axis=1))))
+        radius = min(self.radius, max(1.0, 5.0 * rms))
+        if radius < self.radius:
+            pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
+            k = len(pi)
+        n_fixed = int(np.count_nonzero(np.isin(rows[pi], fixed_rows)))
+        pf = false_match_probability(k, len(rows), len(det_xy), self.area, radius, n_fixed=n_fixed,
+                                     n_trials=n_trials)
+        why = ""
+        if k >= self.min_matches and pf <= self.false_alarm:
+            pf_local = self._local_p(rows, pred, pi, dj, fixed_rows, n_trials, radius)
+            if pf_local > self.false_alarm:
+                pf, why = pf_local, " (with the local detection density: stars clustered)"
+        if (k, -pf) > (self.best[0], -self.best[2]):
+            self.best = (k, len(rows), pf, why)
+        if k < self.min_matches or pf > self.false_alarm:
+            return None
+        if not self.refine:
+            inl = np.ones(k, dtype=bool)
+            return result_from_fit(R, lens, det_xy[dj], self.det_index[dj], rows[pi], stars, inl, det_xy[dj] - pred[pi],
+                                   radius, len(rows), len(det_xy), n_trials, n_fixed, self.min_matches,
+                                   self.false_alarm, self.t0, self.n_hyp)
+        mask = None if self.fit_mask is None else np.asarray(self.fit_mask, dtype=bool)
+        kw = dict(match_radius_px=self.radius, min_matches=self.min_matches, false_alarm=self.false_alarm,
+                  blend_px=self.blend_px)
+        kw.update(self.track_kw)
+        cam = dict(lens=lens) if self.lens is not None else dict(focal_length_px=lens.focal_length_px)
+        record = SearchRecord(n_trials=n_trials, n_fixed=4, n_hypotheses=self.n_hyp, t0=self.t0)
+        res = track(self.xy, self.shape, R, stars=self.stars, fit_mask=mask, search=record, **cam, **kw)
+        if not res.solved:
+            log.debug("hypothesis refined but rejected: %s", res.reason)
+            return None
+        rms = float(np.hypot(*res.rms_px))
+        fl = res.lens
+        stars_f, map_f = self.stars.blend(self.blend_px / fl.focal_length_px) if self.blend_px > 0 else (
+            self.stars, np.arange(len(self.stars)))
+        rows_f, pred_f = predict_stars(stars_f, res.rotation, fl)
+        r_f = min(self.radius, max(1.0, 5.0 * rms))  # the radius of the refinement's last match, as in `track`
+        pi_f, dj_f, _ = match_stars(pred_f, det_xy, r_f, det_tree=tree)
+        pf_local = self._local_p(rows_f, pred_f, pi_f, dj_f, map_f[pattern], n_trials, r_f)
+        if rms > self.max_rms or pf_local > self.false_alarm:
+            why = (f"RMS residual {rms:.3g} px above `max_rms_px`={self.max_rms:g} (chance matches)"
+                   if rms > self.max_rms else f"local false-match probability {pf_local:.3g}")
+            log.debug("refined hypothesis rejected: %s", why)
+            if (res.n_matches, -1.0) > (self.best[0], -self.best[2]):
+                self.best = (res.n_matches, res.n_predicted, max(pf_local, res.p_false), f" ({why})")
+            return None
+        return res
+
+    def _local_p(self, rows, pred, pi, dj, fixed_rows, n_trials, radius):
+        matched = np.full(len(rows), -1, dtype=np.int64)
+        matched[pi] = dj
+        fixed = np.isin(rows, fixed_rows) & (matched >= 0)
+        return local_false_match_probability(pred, self.det_xy, radius, self.local_r, matched_det=matched,
+                                             fixed=fixed, area_px=self.area, n_trials=n_trials, det_tree=self.tree)

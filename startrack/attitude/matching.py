@@ -6,14 +6,24 @@ p = 1 - exp(-rho pi r^2) (rho the detection density per pixel), so the chance
 of k or more matches is the binomial tail P(X >= k; n, p); times the number
 of hypotheses tested (a Bonferroni bound) it is the false-match probability
 of :func:`false_match_probability`.
+
+A cluster (the Pleiades: seven bright stars within 90 px) breaks the even
+density this assumes: a wrong attitude that puts the cluster's predicted
+stars onto its neighbours matches far more easily there.
+:func:`local_false_match_probability` therefore gives each predicted star
+its own chance p_i from the detections around it (excluding the one it
+matched), and takes the exact tail of the sum of these unequal Bernoulli
+variables (a Poisson-binomial distribution).
 """
 
 from __future__ import annotations
 
-__all__ = ["predict_stars", "match_stars", "false_match_probability", "check_detections"]
+__all__ = ["predict_stars", "match_stars", "false_match_probability", "local_false_match_probability",
+           "binomial_tail", "check_detections"]
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import bdtrc
 
 from startrack.attitude.reference import ReferenceStars
 from startrack.camera import Camera
@@ -111,14 +121,83 @@ def false_match_probability(n_matched: int, n_predicted: int, n_detections: int,
         min(1, n_trials * P(X >= n_matched - n_fixed)), X ~ Binomial(n_predicted - n_fixed, p),
         p = 1 - exp(-rho pi r^2), rho = n_detections / area_px.
     """
-    from scipy.stats import binom
-
     k = int(n_matched) - int(n_fixed)
     n = int(n_predicted) - int(n_fixed)
     if k <= 0:
         return 1.0
     p = -np.expm1(-n_detections / area_px * np.pi * radius_px**2)
-    tail = float(binom.sf(k - 1, max(n, k), min(p, 1.0)))
+    tail = binomial_tail(k, max(n, k), min(p, 1.0))
+    return float(min(1.0, n_trials * tail))
+
+
+def binomial_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p), exact (the regularised incomplete beta function I_p(k, n - k + 1))."""
+    k, n = int(k), int(n)
+    if k <= 0:
+        return 1.0
+    if k > n:
+        return 0.0
+    return float(bdtrc(k - 1, n, float(p)))
+
+
+def local_false_match_probability(pred_xy, det_xy, radius_px: float, local_radius_px: float, *,
+                                  matched_det=None, fixed=None, area_px: float, n_trials: int = 1,
+                                  det_tree=None) -> float:
+    """False-match probability with a local detection density for each predicted star (cluster-robust).
+
+    Parameters
+    ----------
+    pred_xy : array_like (m, 2)
+        Predicted (x, y) of the catalogue stars on the frame, px.
+    det_xy : array_like (n, 2)
+        Detections (finite), px.
+    radius_px : float
+        Match radius, px.
+    local_radius_px : float
+        Radius around each predicted star in which the detections are counted, px.
+    matched_det : array_like of int (m,), optional
+        Detection matched to each predicted star, -1 for none; that detection
+        is not counted in its own neighbourhood.
+    fixed : array_like of bool (m,), optional
+        Predicted stars matched by construction (the hypothesis' own pattern):
+        left out of the test.
+    area_px : float
+        Frame area, px^2 (the global density n / area is the floor of each local one).
+    n_trials : int, optional
+        Hypotheses tested (Bonferroni factor).
+    det_tree : cKDTree, optional
+        A tree on `det_xy`.
+
+    Returns
+    -------
+    float
+        min(1, n_trials * P(X >= k)) with X the sum of independent Bernoulli(p_i)
+        over the predicted stars not fixed, k the matched ones among them,
+        p_i = 1 - exp(-rho_i pi r^2) and rho_i = max(n / area, (c_i - 1) / (pi R^2)),
+        c_i the other detections within R = `local_radius_px` of star i (one is
+        subtracted: a single neighbour is what an even field gives).
+    """
+    pred_xy = np.asarray(pred_xy, dtype=float).reshape(-1, 2)
+    det_xy = np.asarray(det_xy, dtype=float).reshape(-1, 2)
+    m = len(pred_xy)
+    matched_det = np.full(m, -1) if matched_det is None else np.asarray(matched_det)
+    fixed = np.zeros(m, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    free = ~fixed
+    k = int(np.count_nonzero((matched_det >= 0) & free))
+    if k == 0:
+        return 1.0
+    tree = cKDTree(det_xy) if det_tree is None else det_tree
+    c = np.asarray(tree.query_ball_point(pred_xy[free], local_radius_px, return_length=True), dtype=float)
+    c -= (matched_det[free] >= 0)
+    rho = np.maximum(len(det_xy) / float(area_px), (c - 1.0) / (np.pi * local_radius_px**2))
+    p = -np.expm1(-rho * np.pi * radius_px**2)
+    # Poisson-binomial distribution of the number of chance matches, by recursion over the stars
+    dist = np.zeros(len(p) + 1)
+    dist[0] = 1.0
+    for i, pi in enumerate(p):
+        dist[1 : i + 2] = dist[1 : i + 2] * (1.0 - pi) + dist[: i + 1] * pi
+        dist[0] *= 1.0 - pi
+    tail = float(np.clip(dist[k:].sum(), 0.0, 1.0))
     return float(min(1.0, n_trials * tail))
 
 

@@ -4,6 +4,13 @@ The default catalogue is the packaged Yale Bright Star Catalogue
 (:func:`startrack.sky.read_bsc5`) to V 6.5 (about 8400 stars, where it is
 complete), moved by proper motion to the frame epoch
 (:func:`startrack.sky.apply_proper_motion`).
+
+Each :class:`ReferenceStars` also knows its catalogue independently of the
+epoch (:attr:`ReferenceStars.catalog_key`, :attr:`ReferenceStars.base_vectors`):
+the pattern database (:mod:`startrack.attitude.patterns`) is keyed by it, so
+frames of any epoch share one database. :meth:`ReferenceStars.blend` merges
+stars closer than a camera resolves (a close double is one detection) into
+one entry at their flux-weighted position.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ from __future__ import annotations
 __all__ = ["ReferenceStars", "reference_stars"]
 
 import dataclasses
+import hashlib
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -36,6 +44,12 @@ class ReferenceStars:
         Epoch of the positions, years.
     mag_limit : float
         Faintest magnitude kept.
+    catalog_id : str or None
+        Identifier of the catalogue and selection, the same at every epoch
+        (set by :func:`reference_stars`); default None (:attr:`catalog_key`
+        is then a checksum of the stars).
+    catalog_vectors : ndarray (m, 3) or None
+        Unit vectors at the catalogue's own epoch; default None (`vectors`).
     """
 
     ids: np.ndarray
@@ -43,6 +57,92 @@ class ReferenceStars:
     mag: np.ndarray
     epoch: float
     mag_limit: float
+    catalog_id: str | None = None
+    catalog_vectors: np.ndarray | None = None
+
+    @property
+    def catalog_key(self) -> str:
+        """Identifier of the catalogue independent of the epoch (`catalog_id`, else a checksum of the stars)."""
+        if self.catalog_id is not None:
+            return self.catalog_id
+        k = self.__dict__.get("_key")
+        if k is None:
+            h = hashlib.sha256(np.ascontiguousarray(self.ids, dtype="<i8").tobytes())
+            h.update(np.ascontiguousarray(self.base_vectors, dtype="<f8").tobytes())
+            h.update(np.ascontiguousarray(self.mag, dtype="<f8").tobytes())
+            k = "stars-" + h.hexdigest()[:20]
+            object.__setattr__(self, "_key", k)
+        return k
+
+    @property
+    def base_vectors(self) -> np.ndarray:
+        """Unit vectors at the catalogue epoch (what the pattern database is built from)."""
+        return self.vectors if self.catalog_vectors is None else self.catalog_vectors
+
+    def blend(self, radius_rad: float):
+        """Stars closer than `radius_rad` merged into one entry each (a close double seen as one star).
+
+        A merged entry has the flux-weighted mean direction of its members, their
+        summed flux as magnitude and the id of the brightest; the other stars are
+        unchanged, in their order.
+
+        Parameters
+        ----------
+        radius_rad : float
+            Largest separation merged, radians (e.g. one pixel's angle); rounded
+            to a geometric grid of steps 2**(1/4), so that nearby focal lengths
+            share one result (cached).
+
+        Returns
+        -------
+        stars : ReferenceStars
+            Itself when nothing is merged.
+        rows : ndarray of int64 (len(self),)
+            Row of `stars` that each row of `self` went into.
+        """
+        cache = self.__dict__.setdefault("_blends", {})
+        step = np.log(2.0) / 4.0
+        key = float(np.exp(np.round(np.log(float(radius_rad)) / step) * step)) if radius_rad > 0 else 0.0
+        if key in cache:
+            return cache[key]
+        n = len(self)
+        pairs = self.tree.query_pairs(2.0 * np.sin(key / 2.0), output_type="ndarray") if key > 0 else []
+        if len(pairs) == 0:
+            out = (self, np.arange(n))
+        else:
+            # connected groups (union-find by repeated relabelling: the groups are tiny)
+            root = np.arange(n)
+            for _ in range(n):
+                a, b = root[pairs[:, 0]], root[pairs[:, 1]]
+                if np.all(a == b):
+                    break
+                lo = np.minimum(a, b)
+                np.minimum.at(root, pairs[:, 0], lo)
+                np.minimum.at(root, pairs[:, 1], lo)
+                root = root[root]
+            flux = 10.0 ** (-0.4 * self.mag)
+            # representative: the brightest member of each group
+            order = np.lexsort((self.mag, root))
+            first = order[np.r_[True, root[order][1:] != root[order][:-1]]]
+            rep_of_root = np.empty(n, dtype=np.int64)
+            rep_of_root[root[first]] = first
+            rep = rep_of_root[root]
+            keep = np.flatnonzero(rep == np.arange(n))
+            new_row = np.full(n, -1, dtype=np.int64)
+            new_row[keep] = np.arange(len(keep))
+            rows = new_row[rep]
+            def merged(vec):
+                s = np.zeros((len(keep), 3))
+                np.add.at(s, rows, vec * flux[:, None])
+                return s / np.linalg.norm(s, axis=1, keepdims=True)
+            fsum = np.bincount(rows, weights=flux, minlength=len(keep))
+            stars = ReferenceStars(ids=self.ids[keep], vectors=merged(self.vectors), mag=-2.5 * np.log10(fsum),
+                                   epoch=self.epoch, mag_limit=self.mag_limit,
+                                   catalog_id=f"{self.catalog_key}-blend{key:.6g}",
+                                   catalog_vectors=merged(self.base_vectors))
+            out = (stars, rows)
+        cache[key] = out
+        return out
 
     @property
     def tree(self) -> cKDTree:
@@ -92,6 +192,11 @@ def reference_stars(catalog=None, *, mag_limit: float = 6.5, epoch=None) -> Refe
             raise ParameterError(f"`catalog` needs a column {col!r}; it has {cat.colnames}")
     cat = cat[np.flatnonzero(np.asarray(cat["mag"], dtype=float) <= mag_limit)]
     cat_epoch = float(cat.meta.get("epoch", 2000.0))
+    base_vectors = radec_to_vectors(cat["ra"], cat["dec"])
+    h = hashlib.sha256(np.ascontiguousarray(cat["id"], dtype="<i8").tobytes())
+    for col in ("ra", "dec", "mag"):
+        h.update(np.ascontiguousarray(cat[col], dtype="<f8").tobytes())
+    catalog_id = f"{'bsc5' if catalog is None else 'catalog'}-V{float(mag_limit):g}-{h.hexdigest()[:20]}"
     if epoch is not None and float(epoch) != cat_epoch:
         if "pm_ra" not in cat or "pm_dec" not in cat:
             raise ParameterError(f"`catalog` needs pm_ra and pm_dec columns to move it to `epoch`={epoch!r}")
@@ -103,6 +208,8 @@ def reference_stars(catalog=None, *, mag_limit: float = 6.5, epoch=None) -> Refe
         mag=np.asarray(cat["mag"], dtype=float),
         epoch=cat_epoch,
         mag_limit=float(mag_limit),
+        catalog_id=catalog_id,
+        catalog_vectors=base_vectors,
     )
     if catalog is None:
         if len(_REF_CACHE) >= 8:

@@ -1,8 +1,10 @@
 """Star-pattern search on unit vectors: the pair table and triangle candidates.
 
-Used by :func:`startrack.attitude.identify` (lost-in-space identification).
-Everything here works on unit vectors and angles, so it knows nothing of
-pixels or cameras.
+Lost-in-space identification (:func:`startrack.attitude.identify`) now looks
+4-star patterns up in the pattern database
+(:mod:`startrack.attitude.patterns`); the triangle search here stays
+available for other uses. Everything here works on unit vectors and angles,
+so it knows nothing of pixels or cameras.
 
 Pair table
 ----------
@@ -25,9 +27,7 @@ survivors must agree with one common scale factor (the field of view may be
 off by up to `scale_tolerance`, which stretches every angle alike, but the
 shape of the triangle must match to the centroid tolerance) and with the
 handedness of the detected triangle (the sky is seen, not mirrored). This is
-the triangle step of Mortari's pyramid algorithm; the confirming fourth star
-of the pyramid is replaced by a check against every catalogue star in the
-field (see :mod:`startrack.attitude.identification`).
+the triangle step of Mortari's pyramid algorithm.
 
 References
 ----------

@@ -19,7 +19,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from startrack._validate import check_finite, check_frame_shape, check_positive
+from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_positive
 from startrack.attitude.camera_fit import check_attitude_camera, fit_camera
 from startrack.attitude.matching import check_detections, match_stars, predict_stars
 from startrack.attitude.reference import ReferenceStars, reference_stars
@@ -58,7 +58,7 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1=None, p
           match_radius_px: float = 3.0, iterations: int = 4, fit_focal: bool = True, fit_distortion=None,
           min_focal: int = 5, min_distortion: int = 8, clip: float = 4.0, clip_floor_px: float = 0.5,
           min_matches: int = 6, false_alarm: float = 1e-6, fit_mask=None,
-          search: SearchRecord | None = None) -> SolveResult:
+          search: SearchRecord | None = None, blend_px: float = 1.0) -> SolveResult:
     """Attitude from an approximate attitude: predict, match, fit, repeat.
 
     Parameters
@@ -106,6 +106,10 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1=None, p
         How `attitude` was found (hypotheses tested, matches true by
         construction, start time), set by :func:`identify`; default one
         hypothesis given by the caller.
+    blend_px : float, optional
+        Catalogue stars closer than this on the frame are matched as one star
+        (a close double seen as one detection, :meth:`ReferenceStars.blend`),
+        pixels; default 1. 0 turns it off.
 
     Returns
     -------
@@ -138,8 +142,14 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1=None, p
         cx, cy = (float(v) for v in principal_point)
         lens = lens.replace(cx=cx, cy=cy)
     check_positive("match_radius_px", match_radius_px)
+    check_positive("false_alarm", false_alarm)
+    if not false_alarm < 1:
+        raise ParameterError(f"`false_alarm` must be a probability in (0, 1), got {false_alarm!r}")
+    check_nonnegative("blend_px", blend_px)
     if stars is None:
         stars = reference_stars(mag_limit=mag_limit, epoch=epoch)
+    if blend_px > 0:
+        stars, _ = stars.blend(float(blend_px) / lens.focal_length_px)
     good = np.all(np.isfinite(xy), axis=1)
     det_index = np.flatnonzero(good)
     det_xy = xy[good]

@@ -10,17 +10,24 @@ __all__ = ["as_roi_batch", "prepare", "pixel_coords", "EstimatorBase", "CHUNK", 
 
 import numpy as np
 
-from startrack.errors import ShapeError
+from startrack.errors import ParameterError, ShapeError
 from startrack.flags import Flag
 
 
 def as_roi_batch(rois) -> np.ndarray:
     """Return `rois` as a float (n, k, k) array, checking the contract.
 
-    float32 stays float32; other dtypes become float64. The input is never
-    modified (a view may be returned; callers must not write into it).
+    float32 stays float32; other real dtypes (bool, integers, float16/64)
+    become float64; complex, object, string and other dtypes raise
+    ParameterError naming the dtype. The input is never modified (a view may
+    be returned; callers must not write into it).
     """
     arr = np.asarray(rois)
+    if arr.dtype.kind not in "biuf":
+        raise ParameterError(
+            f"`rois` must hold real numbers (bool, integer or float), got dtype {arr.dtype}"
+            + (" (take .real or abs() explicitly)" if arr.dtype.kind == "c" else "")
+        )
     if arr.dtype != np.float32:
         arr = arr.astype(np.float64, copy=False)
     if arr.ndim != 3:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["CogLut", "CogLinear", "check_lut_invertible", "min_lut_sigma"]
+__all__ = ["CogLut", "CogLinear", "check_lut_invertible", "min_lut_sigma", "MAX_LINEAR_GAIN"]
 
 import logging
 
@@ -21,6 +21,10 @@ _log = logging.getLogger(__name__)
 
 
 _MIN_SIGMA = {}
+
+#: largest noise amplification 1 / (1 + F_cut) the linear correction accepts (sigma_psf up to about
+#: 8.1, 14.1, 20.0 px for 3x3, 5x5, 7x7 ROIs)
+MAX_LINEAR_GAIN = 100.0
 
 
 def min_lut_sigma() -> float:
@@ -220,10 +224,24 @@ class CogLinear(EstimatorBase):
     Parameters
     ----------
     sigma_psf : float
-        PSF radius sigma_g in pixels, > 0.
+        PSF radius sigma_g in pixels, a single finite number > 0 (the
+        pipeline passes the geometric mean of a pair).
     roi : int, optional
         ROI size the estimator is for; batches with another k raise
         CalibrationError. Default: F_cut is computed for each k met.
+
+    Raises
+    ------
+    ParameterError
+        `sigma_psf` not a single number > 0, or outside the range where the
+        correction is usable for the ROI size: 1 + F_cut <= 0, or a gain
+        1 / (1 + F_cut) above :data:`MAX_LINEAR_GAIN` (100; sigma_psf above
+        about 8.1, 14.1, 20.0 px for 3x3, 5x5, 7x7 ROIs). There the star is so
+        much wider than the ROI that the CoG hardly moves with the star, the
+        correction multiplies its noise by more than 100, and near
+        F_cut = -1 rounding takes over (at sigma_psf = 1e6 px it returned
+        offsets of 1e11 px). Raised at construction with `roi`, else at the
+        first batch of each ROI size.
 
     Examples
     --------
@@ -237,6 +255,11 @@ class CogLinear(EstimatorBase):
     name = "cog_linear"
 
     def __init__(self, *, sigma_psf, roi=None):
+        if np.ndim(sigma_psf) != 0 or isinstance(sigma_psf, (str, bytes)):
+            raise ParameterError(
+                f"`sigma_psf` of cog_linear must be a single number > 0 (px), got {sigma_psf!r}; for an elliptical "
+                "PSF pass the geometric mean sqrt(sigma_x sigma_y) (as process_frame does)"
+            )
         check_positive("sigma_psf", sigma_psf)
         if roi is not None:
             roi = check_odd_roi("roi", roi, minimum=3)
@@ -259,6 +282,12 @@ class CogLinear(EstimatorBase):
                     "the linear correction needs 1 + F_cut > 0"
                 )
             g = 1.0 / (1.0 + fcut)
+            if g > MAX_LINEAR_GAIN:
+                raise ParameterError(
+                    f"`sigma_psf` = {self.sigma_psf!r} px is too wide for the linear correction in a {k}x{k} ROI: "
+                    f"1 + F_cut = {1.0 + fcut:.3g} would multiply the CoG (and its noise) by {g:.3g}, more than "
+                    f"{MAX_LINEAR_GAIN:g}; use a larger `roi` or another estimator (cog_lut, iwcog, mle)"
+                )
             self._gain[k] = g
         return g
 

@@ -16,6 +16,8 @@ FRAME --lut NAME`` uses the LUT. No science here: everything comes from
 from __future__ import annotations
 
 import json
+import math
+from pathlib import Path
 
 import numpy as np
 
@@ -23,15 +25,19 @@ from startrack.commands.options import (
     SigmaPsfOption,
     add_estimator,
     add_json_flag,
+    add_no_progress,
     add_out,
     add_roi,
     add_seed,
     add_subcommands,
+    show_progress,
 )
+from startrack.commands.paths import check_distinct_inputs, check_input, check_outputs, read_table_input
 from startrack.errors import CalibrationError, ParameterError
 from startrack.lut import load_lut, load_lut_family, model_lut, shipped_luts
+from startrack.lut.files import file_stem
 from startrack.pipeline import blind_lut_from_frames, measured_lut_from_frames
-from startrack.plots import save_phase_histograms
+from startrack.plots import check_figure_path, save_phase_histograms
 from startrack.psf import PixelGaussian
 
 __all__ = ["register"]
@@ -64,6 +70,7 @@ def _add_frame_options(p):
     p.add_argument("--threshold", type=float, default=5.0, help="detection threshold in noise units (default 5)")
     p.add_argument("--background", choices=["global", "local"], default="global")
     p.add_argument("--gain", type=float, default=1.0, metavar="E_PER_ADU", help="electrons per ADU (default 1)")
+    add_no_progress(p)
 
 
 def _add_out(p):
@@ -161,11 +168,47 @@ def _print(d: dict, as_json: bool):
             print(f"{k}: {v}")
 
 
+def _check_out(args, inputs=(), figures=()) -> None:
+    """Refuse a LUT name that is a folder, or whose ``.npz``/``.json`` would destroy an input or another file."""
+    out = Path(args.out)
+    if str(args.out) == "" or out.is_dir():
+        raise ParameterError(f"`--out` {str(args.out)!r} is a folder; give a LUT name (NAME.npz and NAME.json "
+                             f"are written), e.g. {str(out / 'mylut')!r}")
+    stem = file_stem(out)
+    outputs = [("--out:" + str(args.out), stem.with_name(stem.name + ".npz"), "lut-table", False),
+               ("--out:" + str(args.out), stem.with_name(stem.name + ".json"), "lut-json", False)]
+    for opt, path in figures:
+        if path:
+            check_figure_path(path, opt)
+            outputs.append((opt, path, "figure", False))
+    check_outputs(outputs, inputs=inputs)
+
+
+def _check_frames(args) -> None:
+    for f in args.frames:
+        check_input(f, "FRAME", what="frame")
+    check_distinct_inputs(args.frames, "FRAME")
+
+
+def _smoothing(text):
+    """``--smoothing``: 'spline', 'none' or a spline lambda >= 0."""
+    if text in ("spline", "none"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise ParameterError(f"`--smoothing` must be 'spline', 'none' or a spline lambda >= 0, got {text!r}")
+    return value
+
+
 def _process_options(args) -> dict:
     return {"threshold": args.threshold, "background": args.background, "gain_e_per_adu": args.gain}
 
 
 def _cmd_model(args) -> int:
+    _check_out(args)
     lut = model_lut(
         args.estimator,
         PixelGaussian(SIGMA_PSF.parse(args.sigma_psf)),
@@ -184,16 +227,18 @@ def _cmd_model(args) -> int:
 def _cmd_measured(args) -> int:
     if len(args.truth) != len(args.frames):
         raise ParameterError(f"`--truth` needs one CSV per frame: {len(args.frames)} frames, {len(args.truth)} CSVs")
-    smoothing = args.smoothing
-    if smoothing not in ("spline", "none"):
-        smoothing = float(smoothing)
+    smoothing = _smoothing(args.smoothing)
+    _check_frames(args)
+    _check_out(args, inputs=[*args.frames, *args.truth])
+    truths = [read_table_input(t, "--truth", what="truth CSV") for t in args.truth]
     lut = measured_lut_from_frames(
         args.frames,
-        args.truth,
+        truths,
         estimator=args.estimator,
         roi=args.roi,
         sigma_psf=SIGMA_PSF_FRAMES.parse(args.sigma_psf),
         process=_process_options(args),
+        progress=show_progress(args),
         bins=args.bins,
         smoothing=smoothing,
     )
@@ -203,6 +248,8 @@ def _cmd_measured(args) -> int:
 
 
 def _cmd_blind(args) -> int:
+    _check_frames(args)
+    _check_out(args, inputs=args.frames, figures=[("--histogram", args.histogram)])
     lut, rep = blind_lut_from_frames(
         args.frames,
         estimator=args.estimator,
@@ -214,6 +261,7 @@ def _cmd_blind(args) -> int:
         symmetric=not args.asymmetric,
         rng=args.seed,
         noise_px=args.noise_px,
+        progress=show_progress(args),
     )
     paths = lut.save(args.out)
     d = _summary(lut, paths)

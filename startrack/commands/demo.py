@@ -14,9 +14,19 @@ error-against-flux plot into ``--out``. No science here:
 from __future__ import annotations
 
 import json
+import math
 
-from startrack.commands.options import SigmaPsfOption, add_fov, add_json_flag, add_out, add_read_noise, add_seed
+from startrack.commands.options import (
+    SigmaPsfOption,
+    add_fov,
+    add_json_flag,
+    add_out,
+    add_read_noise,
+    add_seed,
+)
+from startrack.commands.paths import check_out_dir
 from startrack.demo import run_demo
+from startrack.detector import default_offset_adu
 from startrack.errors import ParameterError
 from startrack.table import to_jsonable
 
@@ -41,6 +51,9 @@ def register(subparsers) -> None:
     p.add_argument("--stars", type=int, default=100, metavar="N", help="number of stars (default 100)")
     SIGMA_PSF.add(p, default=0.6, help="PSF radius, px (default 0.6)")
     add_read_noise(p, default=10.0, help="read noise, e- (default 10)")
+    p.add_argument("--offset", type=float, default=None, metavar="ADU",
+                   help="bias offset, ADU (default: the library's, startrack.detector.default_offset_adu; "
+                        f"{default_offset_adu():g} ADU at 10 e- read noise)")
     p.add_argument("--flux", type=float, nargs=2, default=[1e3, 1e5], metavar=("LO", "HI"),
                    help="star flux range, e- (log-uniform; default 1e3 1e5)")
     add_fov(p, default=10.0, help="horizontal field of view (default 10)")
@@ -59,6 +72,10 @@ def _cmd_demo(args) -> int:
         shape = (args.size[1], args.size[0])
     else:
         raise ParameterError(f"`--size` takes N or W H, got {args.size!r}")
+    if not args.no_files:
+        check_out_dir(args.out, "--out")
+    noise = args.read_noise if math.isfinite(args.read_noise) and args.read_noise >= 0 else 0.0  # run_demo refuses it
+    offset = default_offset_adu(noise, 1.0, 16) if args.offset is None else args.offset
     res = run_demo(
         shape=shape,
         n_stars=args.stars,
@@ -67,6 +84,7 @@ def _cmd_demo(args) -> int:
         seed=args.seed,
         flux_range_e=tuple(args.flux),
         fov_deg=args.fov_deg,
+        offset_adu=offset,
         repeats=args.repeats,
         out_dir=None if args.no_files else args.out,
     )

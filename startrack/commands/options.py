@@ -27,10 +27,14 @@ __all__ = [
     "camera_from_args",
     "write_output",
     "write_json",
+    "add_no_progress",
+    "show_progress",
+    "Status",
 ]
 
 import json
 import re
+import shutil
 import sys
 from dataclasses import dataclass
 
@@ -231,3 +235,50 @@ def write_output(dest: str, text: str) -> None:
 def write_json(dest: str, obj) -> None:
     """Write `obj` (plain JSON types) as indented JSON plus a newline to `dest` (``-`` = stdout)."""
     write_output(dest, json.dumps(obj, indent=1) + "\n")
+
+
+# ---------------------------------------------------------------------------
+# progress
+
+def add_no_progress(parser):
+    """``--no-progress``: no progress bar or status line (both go to stderr, and only when it is a terminal)."""
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar or status line (shown on stderr only when it is a terminal)")
+
+
+def show_progress(args) -> bool:
+    """Whether to show progress: stderr is a terminal and ``--no-progress`` was not given."""
+    if getattr(args, "no_progress", False):
+        return False
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+class Status:
+    """A one-line status on stderr while a long step runs (``with Status(show, "solving ..."):``).
+
+    Shown only when `show` is true (see :func:`show_progress`), cut to the
+    terminal's width; the line is erased when the step ends, so that it never
+    mixes with the results.
+    """
+
+    def __init__(self, show: bool, message: str):
+        self.show, self.message = bool(show), message
+
+    def __enter__(self):
+        if self.show:
+            width = shutil.get_terminal_size((80, 24)).columns - 1
+            text = self.message + " ..."
+            if len(text) > width:  # one terminal line, so that it can be erased
+                text = text[:max(width - 3, 0)] + "..."
+            sys.stderr.write(text)
+            sys.stderr.flush()
+        return self
+
+    def __exit__(self, *exc):
+        if self.show:
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+        return False

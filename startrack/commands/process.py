@@ -11,6 +11,7 @@ No science here: :func:`startrack.pipeline.process_frame` does the work.
 
 from __future__ import annotations
 
+from startrack._validate import check_count
 from startrack.centroid import CENTROIDERS
 from startrack.commands.options import (
     SigmaPsfOption,
@@ -25,11 +26,13 @@ from startrack.commands.options import (
     write_json,
     write_output,
 )
+from startrack.commands.paths import check_input, check_outputs, lut_inputs, read_table_input
+from startrack.errors import ParameterError
 from startrack.flags import describe
-from startrack.io import read_frame, read_truth
+from startrack.io import read_frame
 from startrack.pipeline import accuracy, process_frame, table_records
-from startrack.plots import overlay
-from startrack.table import Table, to_jsonable
+from startrack.plots import check_figure_path, overlay
+from startrack.table import to_jsonable
 
 __all__ = ["register"]
 
@@ -81,11 +84,12 @@ def _cmd_process(args) -> int:
     if args.list_estimators:
         print("\n".join(sorted(CENTROIDERS)))
         return 0
+    _check_files(args)
     frame = read_frame(args.frame)
-    truth = read_truth(args.truth) if args.truth else None
+    truth = read_table_input(args.truth, "--truth", what="truth CSV") if args.truth else None
     predicted = None
     if args.predicted:
-        predicted = Table.from_csv(args.predicted, required=("x", "y")).xy()
+        predicted = read_table_input(args.predicted, "--predicted", what="CSV of predicted positions").xy()
     camera = camera_from_args(args, frame.shape[:2])
     stars = process_frame(
         frame,
@@ -130,6 +134,19 @@ def _cmd_process(args) -> int:
     if args.json != "-" and args.csv != "-":
         _print_summary(stars, summary, args.max_rows)
     return 0
+
+
+def _check_files(args) -> None:
+    """Refuse, before any work, outputs that would destroy an input or another file, and unusable options."""
+    check_count("--max-rows", args.max_rows, minimum=0)
+    if args.json == "-" and args.csv == "-":
+        raise ParameterError("`--json -` and `--csv -` both write to stdout; send one of them to a file")
+    check_input(args.frame, "FRAME", what="frame")
+    if args.overlay:
+        check_figure_path(args.overlay, "--overlay")
+    inputs = [args.frame, args.truth, args.predicted, *lut_inputs(args.lut)]
+    check_outputs([("--csv", args.csv, "stars-csv", True), ("--json", args.json, "stars-json", True),
+                   ("--overlay", args.overlay, "figure", False)], inputs=inputs)
 
 
 def _print_summary(stars, summary, max_rows):

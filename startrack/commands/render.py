@@ -18,6 +18,7 @@ No science here: everything comes from :mod:`startrack.rendering`.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from startrack.commands.options import (
     SigmaPsfOption,
@@ -30,9 +31,11 @@ from startrack.commands.options import (
     add_seed,
     camera_from_args,
 )
-from startrack.detector import Detector
+from startrack.commands.paths import check_outputs
+from startrack.detector import Detector, default_offset_adu
 from startrack.errors import ParameterError
 from startrack.flags import Flag
+from startrack.io import FRAME_SUFFIXES, sidecar_paths
 from startrack.psf import Airy, PixelGaussian
 from startrack.rendering import render_field, render_sky_field, save_render
 
@@ -40,6 +43,12 @@ __all__ = ["register"]
 
 #: a Gaussian PSF radius, px
 SIGMA_PSF = SigmaPsfOption()
+
+#: options of a random field (argparse dest -> default), refused with --catalog
+RANDOM_OPTIONS = {"stars": 100, "flux_range": [1e3, 1e5], "margin": 5.0, "min_separation": 0.0}
+#: options of a catalogue field (argparse dest -> default), refused without --catalog
+CATALOG_OPTIONS = {"ra_deg": None, "dec_deg": None, "roll_deg": 0.0, "fov_deg": None, "focal_length_mm": None,
+                   "aperture_mm": 20.0, "mag_limit": None, "epoch": None, "throughput": 1.0}
 
 
 def register(subparsers) -> None:
@@ -55,22 +64,22 @@ def register(subparsers) -> None:
                    help="frame rows and columns (default 1024 1024)")
     add_seed(p, default=0, metavar="K")
     g = p.add_argument_group("random field")
-    g.add_argument("--stars", type=int, default=100, metavar="N", help="number of random stars (default 100)")
-    g.add_argument("--flux-range", type=float, nargs=2, default=[1e3, 1e5], metavar=("LO", "HI"),
+    g.add_argument("--stars", type=int, default=None, metavar="N", help="number of random stars (default 100)")
+    g.add_argument("--flux-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="log-uniform star flux range in e- (default 1e3 1e5)")
-    g.add_argument("--margin", type=float, default=5.0, help="min distance of stars from the edge, px (default 5)")
-    g.add_argument("--min-separation", type=float, default=0.0, help="min distance between stars, px (default 0)")
-    s = p.add_argument_group("catalogue field")
+    g.add_argument("--margin", type=float, default=None, help="min distance of stars from the edge, px (default 5)")
+    g.add_argument("--min-separation", type=float, default=None, help="min distance between stars, px (default 0)")
+    s = p.add_argument_group("catalogue field (only with --catalog)")
     s.add_argument("--catalog", metavar="bsc5|PATH", help="render a catalogue field: 'bsc5' (packaged) or a BSC5 file")
     s.add_argument("--ra-deg", type=float, help="boresight right ascension, deg (J2000)")
     s.add_argument("--dec-deg", type=float, help="boresight declination, deg (J2000)")
-    s.add_argument("--roll-deg", type=float, default=0.0, help="roll, deg (tetra3 convention, default 0)")
+    s.add_argument("--roll-deg", type=float, default=None, help="roll, deg (tetra3 convention, default 0)")
     add_fov(s, help="horizontal field of view, deg (pinhole, boresight at centre)")
     add_focal_length(s, help="focal length, mm (with --pixel-pitch-um, instead of FOV)")
-    s.add_argument("--aperture-mm", type=float, default=20.0, help="entrance pupil diameter, mm (default 20)")
+    s.add_argument("--aperture-mm", type=float, default=None, help="entrance pupil diameter, mm (default 20)")
     s.add_argument("--mag-limit", type=float, default=None, help="faintest V magnitude rendered (default all)")
     s.add_argument("--epoch", type=float, default=None, help="apply proper motion to this epoch, years")
-    s.add_argument("--throughput", type=float, default=1.0, help="optics transmission (default 1)")
+    s.add_argument("--throughput", type=float, default=None, help="optics transmission (default 1)")
     q = p.add_argument_group("PSF")
     q.add_argument("--psf", choices=["gauss", "airy"], default="gauss", help="PSF model (default gauss)")
     SIGMA_PSF.add(q, default=0.6, help="Gaussian PSF radius, px (default 0.6)")
@@ -84,7 +93,10 @@ def register(subparsers) -> None:
     d.add_argument("--dark-current", type=float, default=0.0, help="dark current, e-/s/pixel (default 0)")
     d.add_argument("--exposure-s", type=float, default=1.0, help="exposure, s (default 1)")
     d.add_argument("--gain", type=float, default=1.0, help="gain, e-/ADU (default 1)")
-    d.add_argument("--offset", type=float, default=0.0, help="bias offset, ADU (default 0)")
+    d.add_argument("--offset", type=float, default=None,
+                   help="bias offset, ADU (default: the library's, startrack.detector.default_offset_adu: "
+                        f"{default_offset_adu():g} ADU for 16 bits, gain 1 and 10 e-, more for more read noise, "
+                        "so that the noise is not clipped at 0 ADU)")
     d.add_argument("--bit-depth", type=int, default=16, help="ADC bits (default 16)")
     d.add_argument("--full-well", type=float, default=float("inf"), help="full well, e- (default inf)")
     d.add_argument("--qe", type=float, default=1.0, help="quantum efficiency (sky fields; default 1)")
@@ -92,12 +104,43 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_render)
 
 
+def _field_options(args) -> None:
+    """Refuse the options of the other kind of field; fill in the defaults of this kind."""
+    mine, other = (CATALOG_OPTIONS, RANDOM_OPTIONS) if args.catalog else (RANDOM_OPTIONS, CATALOG_OPTIONS)
+    given = ["--" + k.replace("_", "-") for k in other if getattr(args, k) is not None]
+    if given:
+        names = ", ".join(f"`{g}`" for g in given)
+        if args.catalog:
+            raise ParameterError(f"{names}: only for a random field; with `--catalog` the catalogue sets the stars "
+                                 "(choose them with `--mag-limit`)")
+        raise ParameterError(f"{names}: only for a catalogue field; give `--catalog bsc5` (or a catalogue file) "
+                             f"or leave {'it' if len(given) == 1 else 'them'} out")
+    for k, v in mine.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+
+
+def _check_files(args) -> None:
+    """Refuse an output that would overwrite a file of another kind (a LUT's JSON as the sidecar ...)."""
+    suffix = Path(args.out).suffix.lower()
+    if suffix not in FRAME_SUFFIXES:
+        raise ParameterError(f"`--out` {str(args.out)!r} has suffix {suffix!r}; a frame can be written as: "
+                             + ", ".join(FRAME_SUFFIXES))
+    truth_path, side_path = sidecar_paths(args.out)
+    inputs = [args.catalog] if args.catalog and args.catalog != "bsc5" else []  # read (and checked) by the library
+    check_outputs([("--out", args.out, "frame", False), (f"--out:{args.out}", truth_path, "truth", False),
+                   (f"--out:{args.out}", side_path, "render-sidecar", False)], inputs=inputs)
+
+
 def _cmd_render(args) -> int:
+    _field_options(args)
+    _check_files(args)
     shape = tuple(args.shape)
     sigma_psf = SIGMA_PSF.parse(args.sigma_psf)
+    offset = {} if args.offset is None else {"offset_adu": args.offset}
     det = Detector(shape, read_noise_e=args.read_noise, dark_current_e_s=args.dark_current, exposure_s=args.exposure_s,
-                   background_e=args.background, gain_e_per_adu=args.gain, offset_adu=args.offset,
-                   bit_depth=args.bit_depth, full_well_e=args.full_well, qe=args.qe)
+                   background_e=args.background, gain_e_per_adu=args.gain, bit_depth=args.bit_depth,
+                   full_well_e=args.full_well, qe=args.qe, **offset)
     if args.psf == "airy":
         psf = Airy(args.wavelength_um, args.f_number, args.pixel_pitch_um or 5.0)
     else:

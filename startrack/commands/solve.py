@@ -20,14 +20,26 @@ do the work.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from startrack.attitude import calibrate_camera, predict_catalogue
-from startrack.commands.options import SigmaPsfOption, add_estimator, add_fov, add_json_file, add_roi, write_json
+from startrack.commands.options import (
+    SigmaPsfOption,
+    Status,
+    add_estimator,
+    add_fov,
+    add_json_file,
+    add_no_progress,
+    add_roi,
+    show_progress,
+    write_json,
+)
+from startrack.commands.paths import check_distinct_inputs, check_input, check_outputs
 from startrack.errors import ParameterError
 from startrack.io import read_real_frame
 from startrack.pipeline import solve_frame
-from startrack.plots import overlay, save_figure
+from startrack.plots import check_figure_path, overlay, save_figure
 
 __all__ = ["register"]
 
@@ -82,13 +94,27 @@ def register(subparsers) -> None:
                         "point to all of them, one attitude per frame, and print the calibration")
     p.add_argument("--fixed-principal-point", action="store_true",
                    help="with --calibrate: keep the principal point at the frame centre")
+    add_no_progress(p)
     p.set_defaults(func=_cmd_solve)
 
 
-def _solve_one(path, args):
+def _solve_one(path, args, status: bool = False):
     rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch
-    res, stars = solve_frame(
+    msg = (f"solving {Path(path).name}: identifying the stars in the catalogue (FOV {args.fov_deg:g} deg; "
+           "a first run also builds the pattern database)")
+    with Status(status, msg):
+        res, stars = _solve(rf, epoch, args)
+    out = res.to_dict()
+    out["frame"] = rf.describe()
+    out["settings"] = {"estimator": args.estimator, "roi": args.roi, "sigma_psf": stars.meta.get("sigma_psf"),
+                       "background": args.background, "threshold": args.threshold, "fov_deg_nominal": args.fov_deg,
+                       "mag_limit": args.mag_limit}
+    return rf, res, stars, out
+
+
+def _solve(rf, epoch, args):
+    return solve_frame(
         rf.data,
         args.fov_deg,
         estimator=args.estimator,
@@ -105,12 +131,18 @@ def _solve_one(path, args):
         min_matches=args.min_matches,
         false_alarm=args.false_alarm,
     )
-    out = res.to_dict()
-    out["frame"] = rf.describe()
-    out["settings"] = {"estimator": args.estimator, "roi": args.roi, "sigma_psf": stars.meta.get("sigma_psf"),
-                       "background": args.background, "threshold": args.threshold, "fov_deg_nominal": args.fov_deg,
-                       "mag_limit": args.mag_limit}
-    return rf, res, stars, out
+
+
+def _check_files(args) -> None:
+    """Refuse, before any work, missing frames, the same frame twice for --calibrate, and destructive outputs."""
+    for f in args.frames:
+        check_input(f, "FRAME", what="frame")
+    if args.calibrate:
+        check_distinct_inputs(args.frames, "FRAME", content=True)
+    if args.overlay:
+        check_figure_path(args.overlay, "--overlay")
+    check_outputs([("--json", args.json, "solve-json", True), ("--overlay", args.overlay, "figure", False)],
+                  inputs=args.frames)
 
 
 def _cmd_solve(args) -> int:
@@ -118,9 +150,11 @@ def _cmd_solve(args) -> int:
         raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
     if args.overlay and len(args.frames) > 1:
         raise ParameterError(f"`--overlay` takes one FRAME, got {len(args.frames)}")
+    _check_files(args)
+    show = show_progress(args)
     if len(args.frames) == 1 and not args.calibrate:
         args.frame = args.frames[0]
-        rf, res, stars, out = _solve_one(args.frame, args)
+        rf, res, stars, out = _solve_one(args.frame, args, status=show)
         if args.overlay:
             _overlay(rf.data, stars, res, args)
         if args.json:
@@ -129,14 +163,32 @@ def _cmd_solve(args) -> int:
             _print(res, rf, stars, args)
         return 0 if res.solved else 1
     results, outs = [], []
-    for path in args.frames:  # one frame at a time
-        args.frame = path
-        rf, res, stars, out = _solve_one(path, args)
-        results.append(res)
-        outs.append(out)
-        if args.json != "-":
-            _print(res, rf, stars, args)
-            print()
+    bar = None
+    if show:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(args.frames), desc="solve", unit="frame", file=sys.stderr)
+    try:
+        for path in args.frames:  # one frame at a time
+            args.frame = path
+            if bar is not None:
+                bar.set_postfix_str(str(path)[-40:], refresh=True)
+            rf, res, stars, out = _solve_one(path, args)
+            results.append(res)
+            outs.append(out)
+            if bar is not None:
+                bar.update(1)
+            if args.json != "-":
+                if bar is not None:
+                    with bar.external_write_mode(file=sys.stdout):
+                        _print(res, rf, stars, args)
+                        print()
+                else:
+                    _print(res, rf, stars, args)
+                    print()
+    finally:
+        if bar is not None:
+            bar.close()
     doc = {"results": outs}
     rc = 0 if all(r.solved for r in results) else 1
     if args.calibrate:

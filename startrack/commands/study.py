@@ -14,7 +14,16 @@ from __future__ import annotations
 
 import json
 
-from startrack.commands.options import add_estimator, add_json_flag, add_out, add_seed, add_subcommands
+from startrack.commands.options import (
+    add_estimator,
+    add_json_flag,
+    add_no_progress,
+    add_out,
+    add_seed,
+    add_subcommands,
+    show_progress,
+)
+from startrack.commands.paths import check_out_dir
 from startrack.errors import StudyError
 from startrack.paper import TARGETS, reproduce
 from startrack.study import StudyConfig, load_config_toml, run_study
@@ -66,16 +75,17 @@ def register(subparsers) -> None:
     r = sub.add_parser("run", help="run (or resume) a study from a TOML file or a --grid")
     r.add_argument("config", nargs="?", help="study configuration (TOML)")
     r.add_argument("--grid", action="store_true", help="take the configuration from the options below")
-    r.add_argument("--scenario", default="acquisition", choices=["tracking", "acquisition"])
-    r.add_argument("--sigma", default="0.6", help="sigma_psf values, px: '0.4,0.6' or start:stop:step")
-    r.add_argument("--n-photons", default="1000", help="photon numbers Np, e-")
-    r.add_argument("--roi", default="3", help="odd ROI sizes, e.g. 3,5,7")
-    r.add_argument("--read-noise", default="10", help="pixel noise s_eta, e-")
+    r.add_argument("--scenario", default=None, choices=["tracking", "acquisition"],
+                   help="with --grid (default acquisition)")
+    r.add_argument("--sigma", default=None, help="sigma_psf values, px: '0.4,0.6' or start:stop:step (default 0.6)")
+    r.add_argument("--n-photons", default=None, help="photon numbers Np, e- (default 1000)")
+    r.add_argument("--roi", default=None, help="odd ROI sizes, e.g. 3,5,7 (default 3)")
+    r.add_argument("--read-noise", default=None, help="pixel noise s_eta, e- (default 10)")
     add_estimator(r, repeatable=True,
-                  help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value")
-    r.add_argument("--trials", type=int, default=10000, help="trials per cell")
-    r.add_argument("--block", type=int, default=10000, help="trials per task")
-    add_seed(r, default=0)
+                  help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value (default cog)")
+    r.add_argument("--trials", type=int, default=None, help="trials per cell (default 10000)")
+    r.add_argument("--block", type=int, default=None, help="trials per task (default 10000)")
+    add_seed(r, default=None, help="random seed (default 0)")
     _common(r)
     r.set_defaults(func=_run)
 
@@ -92,15 +102,49 @@ def _common(p):
     p.add_argument("--scheduler", default="local", choices=["local", "dask"])
     p.add_argument("--address", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default 2)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_no_progress(p)
     add_json_flag(p, help="print a JSON summary")
+
+
+def _check_common(args, inputs=()) -> None:
+    """Refuse scheduler options that would be ignored, and an output folder that is a file."""
+    if args.scheduler != "dask":
+        given = [f"`{o}`" for o, v in (("--address", args.address), ("--workers", args.workers)) if v is not None]
+        if given:
+            raise StudyError(f"{' and '.join(given)} {'needs' if len(given) == 1 else 'need'} `--scheduler dask` "
+                             "(the local scheduler runs the tasks in this process)")
+    elif args.address is not None and args.workers is not None:
+        raise StudyError("`--workers` starts a local Dask cluster; with `--address` the cluster has its own workers: "
+                         "give one of them")
+    check_out_dir(args.out, "--out", inputs=inputs)
+
+
+def _load_config(path):
+    try:
+        return load_config_toml(path)
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"study configuration {str(path)!r} is not UTF-8 text (byte {exc.start}); "
+                         "give a TOML file") from None
+
+
+#: the options of ``study run --grid`` (argparse dest -> default); refused with a CONFIG.toml
+GRID_OPTIONS = {"scenario": "acquisition", "sigma": "0.6", "n_photons": "1000", "roi": "3", "read_noise": "10",
+                "estimator": None, "trials": 10000, "block": 10000, "seed": 0}
 
 
 def _run(args) -> int:
     if args.config and args.grid:
         raise StudyError("give either CONFIG.toml or --grid, not both")
+    given = [f"`--{k.replace('_', '-')}`" for k in GRID_OPTIONS if getattr(args, k) is not None]
+    if args.config and given:
+        raise StudyError(f"{', '.join(given)}: only with --grid; CONFIG.toml {args.config!r} sets the whole study "
+                         "(edit it, or use --grid)")
+    for k, v in GRID_OPTIONS.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    _check_common(args, inputs=[args.config] if args.config else [])
     if args.config:
-        cfg = load_config_toml(args.config)
+        cfg = _load_config(args.config)
     elif args.grid:
         cfg = StudyConfig(
             scenario=args.scenario,
@@ -116,7 +160,7 @@ def _run(args) -> int:
     else:
         raise StudyError("give a CONFIG.toml or --grid")
     res = run_study(cfg, args.out, scheduler=args.scheduler, address=args.address, n_workers=args.workers,
-                    progress=not args.no_progress)
+                    progress=show_progress(args))
     summary = {"out": args.out, "complete": res.complete, "rows": len(res.table), "tasks_run": res.n_tasks_run,
                "wall_s": round(res.wall_s, 2), "results": f"{args.out}/results.csv", "minima": f"{args.out}/minima.csv"}
     if args.json:
@@ -128,8 +172,9 @@ def _run(args) -> int:
 
 
 def _reproduce(args) -> int:
+    _check_common(args)
     out = reproduce(args.target, args.out, quick=args.quick, n_trials=args.trials, scheduler=args.scheduler,
-                    address=args.address, n_workers=args.workers, progress=not args.no_progress)
+                    address=args.address, n_workers=args.workers, progress=show_progress(args))
     if args.json:
         print(json.dumps({k: v for k, v in out.items() if k != "checks"} | {"checks": out.get("checks", {})}))
     else:

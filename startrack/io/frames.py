@@ -5,12 +5,13 @@ from __future__ import annotations
 __all__ = ['read_frame', 'write_frame', 'to_grey', 'FRAME_SUFFIXES']
 
 import io as _io
+import os
 from pathlib import Path
 
 import numpy as np
 
 from startrack._validate import check_choice
-from startrack.errors import FrameError, ShapeError
+from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack.table import atomic_write_bytes
 
 #: file suffixes :func:`read_frame` and :func:`write_frame` know
@@ -61,6 +62,13 @@ def to_grey(image, rule: str = "mean") -> np.ndarray:
     )
 
 
+def _as_path(path) -> Path:
+    """`path` as a Path; ParameterError naming `path` unless it is a str or an os.PathLike."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"`path` must be a file name (str or Path), got {path!r} ({type(path).__name__})")
+    return Path(path)
+
+
 def read_frame(path, *, colour: str = "mean") -> np.ndarray:
     """Read a frame file as a 2-D array.
 
@@ -83,8 +91,10 @@ def read_frame(path, *, colour: str = "mean") -> np.ndarray:
     ------
     FrameError
         Missing, unreadable or corrupt file, or data that is not an image.
+    ParameterError
+        `path` is not a str or Path.
     """
-    path = Path(path)
+    path = _as_path(path)
     if not path.is_file():
         raise FrameError(f"cannot read frame `path`={str(path)!r}: no such file")
     if path.suffix.lower() in _FITS:
@@ -132,8 +142,17 @@ def _read_fits(path):
         raise
     except Exception as exc:  # astropy raises OSError, ValueError, TypeError ... on corrupt files
         raise FrameError(f"cannot read FITS frame `path`={str(path)!r}: {exc}") from exc
+    while data.ndim > 2 and data.shape[0] == 1:  # NAXIS3 = 1 (and higher axes of length 1): one plane
+        data = data[0]
     if data.ndim == 3 and data.shape[0] in (3, 4):  # FITS colour cubes are planes first
         data = np.moveaxis(data, 0, -1)
+    elif data.ndim != 2:
+        raise FrameError(
+            f"FITS file {str(path)!r} holds a {data.ndim}-D cube of shape {data.shape}, not a frame "
+            "(2-D, or a colour cube of 3 or 4 planes)"
+        )
+    if data.dtype.kind not in "iuf":
+        raise FrameError(f"FITS file {str(path)!r} holds data of dtype {data.dtype}, not real numbers")
     return data.astype(data.dtype.newbyteorder("="))
 
 
@@ -156,14 +175,24 @@ def write_frame(path, frame) -> Path:
     Raises
     ------
     FrameError
-        Unsupported suffix or dtype for that format, or the encoder failed.
+        Unsupported suffix or dtype for that format (a bool, complex or
+        object frame for any), or the encoder failed.
     ShapeError
-        `frame` is not 2-D.
+        `frame` is not 2-D, or has no pixels.
+    ParameterError
+        `path` is not a str or Path.
     """
-    path = Path(path)
+    path = _as_path(path)
     frame = np.asarray(frame)
     if frame.ndim != 2:
         raise ShapeError(f"`frame` must be 2-D (H, W), got shape {frame.shape}")
+    if frame.size == 0:
+        raise ShapeError(f"`frame` has no pixels (shape {frame.shape}); a frame file needs H, W >= 1")
+    if frame.dtype.kind not in "iuf":
+        raise FrameError(
+            f"`frame` must hold real numbers (integer or float), got dtype {frame.dtype}"
+            + ("; convert a 0/1 image with frame.astype(np.uint8)" if frame.dtype.kind == "b" else "")
+        )
     suffix = path.suffix.lower()
     if suffix not in FRAME_SUFFIXES:
         raise FrameError(f"`path` {str(path)!r} has suffix {suffix!r}; supported: {list(FRAME_SUFFIXES)}")

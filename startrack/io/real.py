@@ -122,16 +122,17 @@ def inspect_bits(frame):
         raise FrameError(f"`frame` must be uint8 or uint16 to inspect its bits, got dtype {a.dtype}")
     top = int(np.iinfo(a.dtype).max)
     container = a.dtype.itemsize * 8
-    v = a[a < top].astype(np.int64)
-    v = v[v > 0]
-    if v.size == 0:
+    vmax = int(a.max()) if a.size else 0
+    # the trailing zero bits common to every value in (0, top) (the power of two in their greatest common
+    # divisor) are those of their bitwise OR, zeros adding no bit: one cheap pass over the data
+    if vmax < top:
+        bits_or = int(np.bitwise_or.reduce(a, axis=None)) if a.size else 0
+    else:
+        bits_or = int(np.bitwise_or.reduce(a, axis=None, where=a != top, initial=0))
+    if bits_or == 0:
         return container, 0, float(top)
-    g = int(np.gcd.reduce(v))
-    shift = 0
-    while shift < container - 1 and g % 2 == 0:
-        g //= 2
-        shift += 1
-    vmax = int(a.max()) >> shift
+    shift = (bits_or & -bits_or).bit_length() - 1
+    vmax >>= shift
     bits = container - shift
     # unshifted data that never reaches the container's top bits (e.g. 12-bit in uint16)
     if shift == 0 and a.dtype == np.uint16 and vmax < 4096:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 __all__ = ["LutFamily"]
 
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from startrack._validate import check_odd_roi
-from startrack.errors import CalibrationError
+from startrack.errors import CalibrationError, ParameterError
 from startrack.lut.files import FORMAT_TAG, LUT_FORMAT_VERSION, save_pair
 from startrack.lut.table import Lut, check_table, first_not_increasing
 from startrack.table import to_jsonable
@@ -67,7 +68,12 @@ class LutFamily:
         object.__setattr__(self, "meta", dict(self.meta or {}))
 
     def index(self, sigma_psf: float, *, tol: float = 1e-9):
-        """Index of the member with `sigma_psf` (within `tol`), or None."""
+        """Index of the member with `sigma_psf` (within `tol`), or None; ParameterError unless it is a number."""
+        if isinstance(sigma_psf, (bool, np.bool_)) or not isinstance(sigma_psf, numbers.Real):
+            raise ParameterError(
+                f"`sigma_psf` must be a number (the PSF sigma of a family member, px), "
+                f"got {type(sigma_psf).__name__} {sigma_psf!r}"
+            )
         j = int(np.argmin(np.abs(self.sigma - float(sigma_psf))))
         return j if abs(self.sigma[j] - float(sigma_psf)) <= tol else None
 

@@ -6,10 +6,13 @@ __all__ = ["model_lut"]
 
 import numpy as np
 
-from startrack._validate import check_odd_roi, check_positive
+from startrack._validate import check_count, check_odd_roi
 from startrack.errors import CalibrationError, ParameterError
+from startrack.limits import array_bytes, check_memory
 from startrack.lut.provenance import estimator_name, provenance, settings_meta
 from startrack.lut.table import Lut, first_not_increasing
+from startrack.psf import PSF
+from startrack.psf.base import positive_number
 from startrack.registry import get_centroider
 
 
@@ -72,7 +75,9 @@ def model_lut(
     ParameterError
         An unknown estimator name or bad settings for it, settings with a
         callable, a ROI size that is not odd >= 3, `n_nodes` < 3 or
-        `n_y_phases` < 1.
+        `n_y_phases` < 1 (or not integers), or a table whose noise-free ROIs
+        (`n_nodes` x `n_y_phases` of them, about 32 bytes per ROI pixel at
+        the peak) would not fit the memory limit of :mod:`startrack.limits`.
 
     Notes
     -----
@@ -86,14 +91,18 @@ def model_lut(
     roi = check_odd_roi("roi", roi, minimum=3)
     if psf is None:
         raise CalibrationError("`psf` is required to build a model LUT")
-    check_positive("flux_e", flux_e)
-    n_nodes = int(n_nodes)
-    if n_nodes < 3:
-        raise ParameterError(f"`n_nodes` must be an integer >= 3, got {n_nodes!r}")
-    n_y = int(n_y_phases)
-    if n_y < 1:
-        raise ParameterError(f"`n_y_phases` must be an integer >= 1, got {n_y_phases!r}")
-    h = roi / 2 if half_range is None else float(check_positive("half_range", half_range))
+    if not isinstance(psf, PSF):
+        raise ParameterError(f"`psf` must be a startrack.psf.PSF (e.g. PixelGaussian(0.6)), got {psf!r}")
+    flux_e = positive_number("flux_e", flux_e, "e-")
+    n_nodes = check_count("n_nodes", n_nodes, minimum=3)
+    n_y = check_count("n_y_phases", n_y_phases, minimum=1)
+    # the stamps, their flux-scaled copy and the estimator's working arrays, per ROI pixel; the grids per ROI
+    check_memory(
+        f"a model LUT of `n_nodes`={n_nodes} x `n_y_phases`={n_y} noise-free {roi}x{roi} ROIs",
+        array_bytes(n_nodes, n_y, roi * roi, itemsize=32) + array_bytes(n_nodes, n_y, itemsize=64),
+        hint="use fewer `n_nodes` (the default is 2001)",
+    )
+    h = roi / 2 if half_range is None else positive_number("half_range", half_range, "px")
     x0 = np.linspace(-h, h, n_nodes)
     y0 = (np.arange(n_y) + 0.5) / n_y - 0.5 if n_y > 1 else np.zeros(1)
     est = get_centroider(estimator, **settings)

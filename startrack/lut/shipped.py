@@ -11,7 +11,11 @@ from __future__ import annotations
 __all__ = ["CALIB_DIR", "shipped_luts", "load_lut", "load_lut_family", "find_lut", "clear_caches"]
 
 import logging
+import numbers
+import os
 from pathlib import Path
+
+import numpy as np
 
 from startrack.errors import CalibrationError, ParameterError
 from startrack.lut.family import LutFamily
@@ -38,6 +42,16 @@ def shipped_luts() -> list:
 
 def _resolve(path_or_name) -> Path:
     """The stem of a LUT file pair: `path_or_name` itself, else a shipped LUT of that name."""
+    if not isinstance(path_or_name, (str, os.PathLike)) or isinstance(path_or_name, bytes):
+        raise ParameterError(
+            f"`path_or_name` must be a LUT file path or a shipped LUT name (str or Path), "
+            f"got {type(path_or_name).__name__} {path_or_name!r}"
+        )
+    if not str(path_or_name).strip():
+        raise ParameterError(
+            f"`path_or_name` must be a LUT file path or a shipped LUT name, got the empty string; "
+            f"shipped LUTs: {', '.join(shipped_luts()) or 'none'}"
+        )
     for cand in (file_stem(path_or_name), CALIB_DIR / str(path_or_name)):
         if pair_exists(cand):
             return file_stem(cand)
@@ -77,11 +91,19 @@ def load_lut(path_or_name, *, sigma_psf=None) -> Lut:
 
     Raises
     ------
+    ParameterError
+        `path_or_name` is not a str or Path, or empty; `sigma_psf` is not a
+        number.
     CalibrationError
         Missing, truncated or corrupt files, an unknown format version, a
         checksum mismatch (edited table or metadata), a table that is not
         finite and strictly increasing, or a family without `sigma_psf`.
     """
+    if sigma_psf is not None and (isinstance(sigma_psf, (bool, np.bool_)) or not isinstance(sigma_psf, numbers.Real)):
+        raise ParameterError(
+            f"`sigma_psf` must be a number (the PSF sigma of a LUT family member, px), "
+            f"got {type(sigma_psf).__name__} {sigma_psf!r}"
+        )
     stem = _resolve(path_or_name)
     header, arrays = read_pair(stem)
     if header["kind"] == "family":

@@ -58,7 +58,16 @@ def frame_offsets(frame, *, estimator: str = "cog", roi: int = 3, sigma_psf=None
     return {"measured": meas, "true": true, "centre": np.stack([cx, cy], axis=1), "flags": flags, "table": table}
 
 
-def pooled_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict:
+def _frames_bar(items, progress: bool, desc: str):
+    """`items`, wrapped in a tqdm progress bar (on stderr) when `progress` is true."""
+    if not progress:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc=desc, unit="frame", leave=False)
+
+
+def pooled_offsets(frames, truths=None, *, exclude_flags=None, progress: bool = False, **kwargs) -> dict:
     """:func:`frame_offsets` of several frames, the usable stars of all frames pooled into one sample.
 
     Parameters
@@ -71,6 +80,8 @@ def pooled_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
         :data:`startrack.flags.EXCLUDE_CALIBRATION`: edge, saturated, masked,
         blended, hot-pixel and the unusable bits); with truth, so are stars
         without a finite true offset.
+    progress : bool
+        Show a progress bar over the frames (tqdm, on stderr; default off).
     **kwargs
         Passed to :func:`frame_offsets`.
 
@@ -88,7 +99,8 @@ def pooled_offsets(frames, truths=None, *, exclude_flags=None, **kwargs) -> dict
             f"`truths` must have one table per frame: {len(frames)} frames, {len(truths)} truth tables"
         )
     meas, true, n_ex = [], [], 0
-    for frame, truth in zip(frames, truths):  # per frame: each frame is processed on its own
+    pairs = _frames_bar(list(zip(frames, truths)), progress, "frames")
+    for frame, truth in pairs:  # per frame: each frame is processed on its own
         r = frame_offsets(frame, truth=truth, **kwargs)
         ok = (np.asarray(r["flags"], dtype=np.int64) & int(exclude_flags)) == 0
         if r["true"] is not None:
@@ -120,7 +132,8 @@ def _read_truths(truths):
 
 
 def measured_lut_from_frames(
-    frames, truths, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, **lut_kwargs
+    frames, truths, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, progress: bool = False,
+    **lut_kwargs
 ) -> Lut:
     """A measured LUT from frames with truth tables (rendered frames, a lab scan).
 
@@ -134,6 +147,8 @@ def measured_lut_from_frames(
         :func:`startrack.pipeline.process_frame`.
     process : dict, optional
         More keywords of process_frame (threshold, background ...).
+    progress : bool
+        Show a progress bar over the frames (tqdm, on stderr; default off).
     **lut_kwargs
         Keywords of :func:`startrack.lut.measured_lut` (bins, true_range, smoothing ...).
 
@@ -147,14 +162,16 @@ def measured_lut_from_frames(
     truths = _read_truths(truths)
     if truths is None:
         raise ParameterError("`truths` is required for a measured LUT (use blind_lut_from_frames without truth)")
-    got = pooled_offsets(frames, truths, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
+    got = pooled_offsets(frames, truths, estimator=estimator, roi=roi, sigma_psf=sigma_psf, progress=progress,
+                         **(process or {}))
     lut = measured_lut(got["measured"], got["true"], estimator=estimator, roi=roi, **lut_kwargs)
     lut.meta.update(n_frames=got["n_frames"], n_excluded=got["n_excluded"])
     return lut
 
 
 def blind_lut_from_frames(
-    frames, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, min_snr=None, **lut_kwargs
+    frames, *, estimator: str = "cog", roi: int = 3, sigma_psf=None, process=None, min_snr=None,
+    progress: bool = False, **lut_kwargs
 ):
     """A blind LUT from star frames without truth, with its phase-flatness check.
 
@@ -166,6 +183,8 @@ def blind_lut_from_frames(
     min_snr : float, optional
         Use only stars with ``snr`` (paper Eq. 29) at least this: faint stars
         broaden the measured distribution (their noise is convolved into it).
+    progress : bool
+        Show a progress bar over the frames (tqdm, on stderr; default off).
     **lut_kwargs
         Keywords of :func:`startrack.lut.blind_lut`.
 
@@ -182,7 +201,7 @@ def blind_lut_from_frames(
     frames = _read_frames(frames)
     per_frame = []
     exclude = int(EXCLUDE_CALIBRATION)
-    for fr in frames:  # per frame
+    for fr in _frames_bar(frames, progress, "frames"):  # per frame
         r = frame_offsets(fr, estimator=estimator, roi=roi, sigma_psf=sigma_psf, **(process or {}))
         ok = (np.asarray(r["flags"], dtype=np.int64) & exclude) == 0
         if min_snr is not None and "snr" in r["table"]:

@@ -43,7 +43,10 @@ def photometry(rois_e, kept, offsets, flags, noise_e: float, sigma_psf, roi: int
         estimate failed or left the ROI. ``peak``: brightest kept pixel, e-.
         ``snr``: paper Eq. 29, N'_p / sqrt(n_pix sigma^2 + N'_p) with N'_p
         the ROI sum and sigma = `noise_e`. ``roi_sum_e``: the ROI sum, e-.
-        Rows without kept pixels get NaN peak and SNR.
+        ``core_snr``: the same SNR over the kept pixels of the 3 x 3 around
+        the ROI centre (equal to ``snr`` for a 3 x 3 ROI; independent of the
+        ROI size, it is what LOW_SNR tests). Rows without kept pixels get NaN
+        peak and SNR.
     """
     n = len(rois_e)
     data = np.where(kept, rois_e, 0.0)
@@ -53,6 +56,15 @@ def photometry(rois_e, kept, offsets, flags, noise_e: float, sigma_psf, roi: int
         peak = np.where(n_kept > 0, np.where(kept, rois_e, -np.inf).reshape(n, -1).max(axis=1), np.nan)
         snr = roi_sum / np.sqrt(n_kept * noise_e**2 + np.maximum(roi_sum, 0.0))
     snr = np.where(n_kept > 0, snr, np.nan)
+    core_snr = snr
+    if rois_e.shape[-1] > 3:
+        h = rois_e.shape[-1] // 2
+        ck = kept[:, h - 1 : h + 2, h - 1 : h + 2].reshape(n, -1)
+        c_kept = ck.sum(axis=1)
+        c_sum = data[:, h - 1 : h + 2, h - 1 : h + 2].reshape(n, -1).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            core_snr = c_sum / np.sqrt(c_kept * noise_e**2 + np.maximum(c_sum, 0.0))
+        core_snr = np.where(c_kept > 0, core_snr, np.nan)
     flux = roi_sum.copy()
     if sigma_psf is not None:
         ok = np.all(np.isfinite(offsets), axis=1) & (n_kept > 0) & ((flags & int(Flag.LEFT_ROI)) == 0)
@@ -61,4 +73,4 @@ def photometry(rois_e, kept, offsets, flags, noise_e: float, sigma_psf, roi: int
             frac = (psf.stamp(offsets[ok, 0], offsets[ok, 1], roi) * kept[ok]).sum(axis=(1, 2))
             floor = 0.5 * float(psf.box_fraction(roi)[0])
             flux[ok] = roi_sum[ok] / np.maximum(frac, floor)
-    return {"flux_e": flux, "peak": peak, "snr": snr, "roi_sum_e": roi_sum}
+    return {"flux_e": flux, "peak": peak, "snr": snr, "roi_sum_e": roi_sum, "core_snr": core_snr}

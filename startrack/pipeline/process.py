@@ -65,6 +65,7 @@ def process_frame(
     hot_fraction: float = 0.05,
     background_options=None,
     elliptical_psf: bool = False,
+    min_snr: float = 3.5,
 ) -> Table:
     """Find, centroid and measure every star of a frame.
 
@@ -140,6 +141,11 @@ def process_frame(
     elliptical_psf : bool
         With ``sigma_psf="auto"``: keep the fitted (sigma_x, sigma_y) pair
         instead of its geometric mean (default False).
+    min_snr : float
+        Detections whose SNR over the 3 x 3 pixels around the ROI centre
+        (Eq. 29) is below this carry LOW_SNR (default 3.5; 0: none). Most
+        noise peaks that pass the threshold have an SNR of 1 to 3
+        (``docs/blending.md``).
 
     Returns
     -------
@@ -160,7 +166,7 @@ def process_frame(
         - ``roi_x``, ``roi_y``: the ROI centre pixel (the maximum, or the
           pixel holding the prediction);
         - ``flags``: :class:`~startrack.flags.Flag` bits (EDGE, SATURATED,
-          MASKED, HOT_PIXEL, BLENDED, estimator bits, UNMATCHED);
+          MASKED, HOT_PIXEL, BLENDED, LOW_SNR, estimator bits, UNMATCHED);
         - tracking: ``pred_index``, the row of `predicted`;
         - camera: ``phi_x``, ``phi_y`` (rad), ``ux``, ``uy``, ``uz``;
         - truth: ``truth_id`` (-1 unmatched), ``truth_x``, ``truth_y``,
@@ -202,7 +208,7 @@ def process_frame(
         background=background, threshold=threshold, mode=mode, lut=lut, gain_e_per_adu=gain_e_per_adu,
         saturation=saturation, estimator_settings=estimator_settings, search_radius=search_radius,
         edge_margin=edge_margin, match_radius=match_radius, hot_fraction=hot_fraction,
-        background_options=background_options, elliptical_psf=elliptical_psf,
+        background_options=background_options, elliptical_psf=elliptical_psf, min_snr=min_snr,
     )
     return run_pipeline(frame, settings, predicted=predicted, truth=truth, mask=mask)
 

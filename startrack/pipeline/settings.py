@@ -4,15 +4,66 @@ from __future__ import annotations
 
 __all__ = ["PipelineSettings"]
 
+import inspect
 from dataclasses import dataclass
 
-from startrack._validate import check_choice, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
-from startrack.errors import ParameterError
+import numpy as np
+
+from startrack._validate import check_count, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
+from startrack.acquire import global_background, local_background
+from startrack.camera import Camera
+from startrack.errors import ParameterError, ShapeError, StartrackError
+from startrack.limits import check_memory
 
 #: ways of finding the ROI centres
 MODES = ("acquisition", "tracking")
 #: background estimates
 BACKGROUNDS = ("global", "local")
+#: the background function of each estimate, whose keywords ``background_options`` may set
+_BACKGROUND_FUNCTIONS = {"global": global_background, "local": local_background}
+#: largest PSF radius accepted, px (wider than any frame; beyond it the PSF arithmetic overflows)
+MAX_SIGMA_PSF = 1e4
+#: largest gain accepted, e- per ADU (no sensor comes near; beyond, the noise arithmetic overflows)
+MAX_GAIN_E_PER_ADU = 1e9
+
+
+def _number(name: str, value, allowed: str) -> float:
+    """`value` as a float if it is a single real number (not a string, not an array); else ParameterError."""
+    try:
+        ok = np.ndim(value) == 0 and np.asarray(value).dtype.kind in "biuf"
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"`{name}` must be {allowed}, got {value!r} ({type(value).__name__})")
+    return float(value)
+
+
+def _checked(check, name: str, value, *args, **kwargs):
+    """``check(name, value, ...)``; a bare TypeError, ValueError or OverflowError from a value it cannot
+    even compare (a dict, an object, inf where an integer is needed) becomes ParameterError naming `name`."""
+    try:
+        return check(name, value, *args, **kwargs)
+    except StartrackError:
+        raise
+    except (TypeError, ValueError, OverflowError):
+        text = repr(value)
+        raise ParameterError(
+            f"`{name}` got a value of the wrong kind: {text if len(text) <= 60 else text[:57] + '...'} "
+            f"({type(value).__name__})"
+        ) from None
+
+
+def _choice(name: str, value, allowed) -> str:
+    """`value` if it is one of the strings `allowed`; ParameterError naming `name` otherwise (any type)."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ParameterError(f"`{name}` must be one of {list(allowed)}, got {value!r}")
+    return value
+
+
+def _background_keywords(method: str) -> tuple:
+    """The keywords ``background_options`` may hold for `method` (all but the frame and the mask)."""
+    params = inspect.signature(_BACKGROUND_FUNCTIONS[method]).parameters
+    return tuple(n for n, p in params.items() if p.kind is p.KEYWORD_ONLY and n != "mask")
 
 
 @dataclass(frozen=True)
@@ -32,8 +83,9 @@ class PipelineSettings:
     roi : int
         ROI side k, odd >= 3 (stored as int).
     sigma_psf : float, (float, float), "auto" or None
-        PSF radius sigma_g, px (a number is stored as float, a pair as a
-        tuple of floats); ``"auto"`` is fitted on each frame.
+        PSF radius sigma_g, px, > 0 and at most 1e4 (a number is stored as
+        float, a pair as a tuple of floats); ``"auto"`` is fitted on each
+        frame.
     read_noise_e : float or None
         Pixel noise for the estimators that model it, e- RMS.
     camera : Camera or None
@@ -45,28 +97,40 @@ class PipelineSettings:
     lut : Lut, str, path or None
         LUT (or a file / shipped name) for ``cog_lut``.
     gain_e_per_adu : float
-        Electrons per ADU.
+        Electrons per ADU, in (0, 1e9].
     saturation : float or None
-        Saturation level, ADU; None: the dtype maximum of integer frames.
+        Saturation level, ADU, finite and > 0; None: the dtype maximum of
+        integer frames.
     estimator_settings : dict or None
         More estimator settings (override the ones the pipeline offers).
     search_radius : int
-        Half-size of the maximum filter, px.
+        Half-size of the maximum filter, px, an integer >= 1 (its window
+        must fit the memory limit of :mod:`startrack.limits`).
     edge_margin : int
         Drop maxima closer than this to the border, px.
     match_radius : float
         Largest distance of a match to truth, px.
     hot_fraction : float
-        See :func:`startrack.acquire.hot_pixel_flags`.
+        In [0, 1]; see :func:`startrack.acquire.hot_pixel_flags`.
     background_options : dict or None
-        Keywords of the background function.
+        Keywords of the background function
+        (:func:`startrack.acquire.global_background` or
+        :func:`~startrack.acquire.local_background`); an unknown key raises
+        ParameterError listing the allowed ones.
     elliptical_psf : bool
         With ``sigma_psf="auto"``: keep the fitted (sigma_x, sigma_y) pair.
+    min_snr : float
+        Detections whose SNR over the 3 x 3 pixels around the ROI centre
+        (paper Eq. 29) is below this carry LOW_SNR (default 3.5; 0 flags
+        none). Most noise peaks that pass the detection threshold have an
+        SNR of 1 to 2.
 
     Raises
     ------
     ParameterError
-        A bad value; the message names the keyword.
+        A bad value or a value of the wrong type (a string for a number, a
+        camera that is not a :class:`~startrack.camera.Camera`); the message
+        names the keyword.
     """
 
     estimator: object = "cog_lut"
@@ -87,25 +151,69 @@ class PipelineSettings:
     hot_fraction: float = 0.05
     background_options: dict | None = None
     elliptical_psf: bool = False
+    min_snr: float = 3.5
 
     def __post_init__(self):
-        check_choice("mode", self.mode, MODES)
-        check_choice("background", self.background, BACKGROUNDS)
-        self._set("roi", check_odd_roi("roi", self.roi, minimum=3))
-        self._set("threshold", float(check_nonnegative("threshold", self.threshold)))
-        self._set("gain_e_per_adu", float(check_positive("gain_e_per_adu", self.gain_e_per_adu)))
+        _choice("mode", self.mode, MODES)
+        _choice("background", self.background, BACKGROUNDS)
+        if not (isinstance(self.estimator, str) or callable(self.estimator)):
+            raise ParameterError(
+                f"`estimator` must be a registered name (str) or an estimator callable, got {self.estimator!r} "
+                f"({type(self.estimator).__name__})"
+            )
+        self._set("roi", _checked(check_odd_roi, "roi", self.roi, minimum=3))
+        threshold = _number("threshold", self.threshold, "a number >= 0 (background noise units)")
+        self._set("threshold", float(check_nonnegative("threshold", threshold)))
+        gain = _number("gain_e_per_adu", self.gain_e_per_adu, f"a number in (0, {MAX_GAIN_E_PER_ADU:g}] (e- per ADU)")
+        if not 0 < gain <= MAX_GAIN_E_PER_ADU:
+            raise ParameterError(
+                f"`gain_e_per_adu` must be a number in (0, {MAX_GAIN_E_PER_ADU:g}] (e- per ADU), got {gain!r}")
+        self._set("gain_e_per_adu", gain)
         if self.read_noise_e is not None:
-            self._set("read_noise_e", float(check_nonnegative("read_noise_e", self.read_noise_e)))
+            rn = _number("read_noise_e", self.read_noise_e, "None or a number >= 0 (e-)")
+            self._set("read_noise_e", float(check_nonnegative("read_noise_e", rn)))
         if isinstance(self.sigma_psf, str):
             if self.sigma_psf != "auto":
                 raise ParameterError(f"`sigma_psf` must be a number > 0 or 'auto', got {self.sigma_psf!r}")
         elif self.sigma_psf is not None:
-            self._set("sigma_psf", check_sigma_psf("sigma_psf", self.sigma_psf))
+            sigma = _checked(check_sigma_psf, "sigma_psf", self.sigma_psf)
+            if max(sigma if isinstance(sigma, tuple) else (sigma,)) > MAX_SIGMA_PSF:
+                raise ParameterError(
+                    f"`sigma_psf` must be at most {MAX_SIGMA_PSF:g} px (a PSF far wider than any frame), got {sigma!r}")
+            self._set("sigma_psf", sigma)
         if self.saturation is not None:
-            self._set("saturation", float(self.saturation))
-        check_positive("search_radius", self.search_radius)
-        check_nonnegative("edge_margin", self.edge_margin)
-        check_positive("match_radius", self.match_radius)
+            sat = _number("saturation", self.saturation, "None or a finite number > 0 (ADU)")
+            self._set("saturation", float(check_positive("saturation", sat)))
+        if self.camera is not None and not isinstance(self.camera, Camera):
+            raise ParameterError(
+                f"`camera` must be None or a startrack.Camera (e.g. Camera.from_fov(fov_deg, frame.shape)), "
+                f"got {self.camera!r} ({type(self.camera).__name__})"
+            )
+        radius = _checked(check_count, "search_radius", _number("search_radius", self.search_radius,
+                                                                "an integer >= 1 (px)"), minimum=1)
+        # the maximum filter's window, (2 r + 1)^2 pixels, must fit in memory
+        check_memory(f"the maximum search window of `search_radius`={radius}", 8 * (2 * radius + 1) ** 2,
+                     hint="use a search radius of a few pixels")
+        _checked(check_count, "edge_margin", _number("edge_margin", self.edge_margin, "an integer >= 0 (px)"),
+                 minimum=0)
+        check_positive("match_radius", _number("match_radius", self.match_radius, "a number > 0 (px)"))
+        min_snr = _number("min_snr", self.min_snr, "a number >= 0 (3 x 3 SNR)")
+        self._set("min_snr", float(check_nonnegative("min_snr", min_snr)))
+        hot = _number("hot_fraction", self.hot_fraction, "a number in [0, 1]")
+        if not 0.0 <= hot <= 1.0:
+            raise ParameterError(f"`hot_fraction` must be a number in [0, 1], got {self.hot_fraction!r}")
+        for name in ("estimator_settings", "background_options"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, dict):
+                raise ParameterError(f"`{name}` must be None or a dict, got {value!r} ({type(value).__name__})")
+        if self.background_options:
+            allowed = _background_keywords(self.background)
+            unknown = sorted(set(self.background_options) - set(allowed))
+            if unknown:
+                raise ParameterError(
+                    f"`background_options` has unknown key(s) {unknown} for background={self.background!r}; "
+                    f"allowed: {list(allowed)}"
+                )
 
     def _set(self, name, value):
         object.__setattr__(self, name, value)
@@ -116,7 +224,19 @@ class PipelineSettings:
         return self.estimator if isinstance(self.estimator, str) else repr(self.estimator)
 
     def frame_meta(self, shape) -> dict:
-        """The settings part of a star table's ``meta`` for a frame of `shape` (H, W)."""
+        """The settings part of a star table's ``meta`` for a frame of `shape` (H, W).
+
+        Raises
+        ------
+        ShapeError
+            The settings' camera was built for frames of another shape (its
+            angles would be wrong).
+        """
+        if self.camera is not None and tuple(self.camera.shape) != tuple(shape):
+            raise ShapeError(
+                f"`camera` was built for frames of shape (H, W) = {tuple(self.camera.shape)} but the frame has shape "
+                f"{tuple(shape)}; build the camera for this frame, e.g. Camera.from_fov(fov_deg, frame.shape)"
+            )
         return {
             "estimator": self.estimator_name,
             "roi": self.roi,

@@ -25,8 +25,9 @@ def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_
         brightest first by it) and ``flags``.
     shape : (int, int)
         Frame shape (H, W).
-    fov_deg : float
-        Nominal horizontal field of view, degrees (None with a calibrated ``lens=``, see :func:`identify`).
+    fov_deg : float or None
+        Nominal horizontal field of view, degrees; None when unknown (found from scale-free patterns, and
+        reported in ``SolveResult.fov_deg``) or given by a calibrated ``lens=`` (see :func:`identify`).
     max_stars : int, optional
         Use at most this many of the brightest stars.
     fit_exclude : int, optional
@@ -34,7 +35,7 @@ def solve_stars(stars: Table, shape, fov_deg=None, *, max_stars: int = 200, fit_
         edge, blended, hot pixel and unusable centroids). Such stars still
         count for identification.
     **kwargs
-        Passed to :func:`identify`.
+        Passed to :func:`identify` (``lens``, ``fov_tolerance``, ``timeout_ms``, ``database``, ...).
 
     Returns
     -------
@@ -71,10 +72,11 @@ def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf
     ----------
     frame : ndarray (H, W)
         The frame (see :func:`startrack.io.read_real_frame` to read real ones).
-    fov_deg : float
-        Nominal horizontal field of view, degrees. May be None when a
-        calibrated camera is given as ``lens=`` (passed to :func:`identify`:
-        identification through it, then only the attitude is fitted).
+    fov_deg : float or None
+        Nominal horizontal field of view, degrees. None: unknown (found from
+        scale-free patterns), or given by a calibrated camera as ``lens=``
+        (passed to :func:`identify`: identification through it, then only the
+        attitude is fitted).
     estimator, roi, sigma_psf, threshold, background :
         Passed to ``process_frame``. ``sigma_psf="auto"`` estimates it from
         the frame (:func:`startrack.pipeline.sigma.resolve_sigma`): the geometric
@@ -89,7 +91,7 @@ def solve_frame(frame, fov_deg=None, *, estimator="cog", roi: int = 5, sigma_psf
     process_kw : dict, optional
         More ``process_frame`` settings.
     **kwargs
-        Passed to :func:`identify` (``lens``, ``mag_limit``, ``min_matches``, ...).
+        Passed to :func:`identify` (``lens``, ``mag_limit``, ``min_matches``, ``timeout_ms``, ...).
 
     Returns
     -------

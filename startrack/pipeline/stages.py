@@ -1,6 +1,6 @@
 """The stages of the frame pipeline, each a named function.
 
-1. :func:`prepare_frame`: a 2-D real frame (colour becomes grey, bool uint8),
+1. :func:`prepare_frame`: a 2-D real frame (colour becomes grey; bool refused),
    with :func:`check_predicted` and :func:`check_mask` for the per-frame inputs;
 2. :func:`measure_background`: background and noise, global or local
    (:mod:`startrack.acquire`), NaN/inf and masked pixels left out;
@@ -10,7 +10,7 @@
    background and its mask, with the EDGE, SATURATED, HOT_PIXEL and BLENDED flags;
 5. :func:`centroid_rois`: any registered estimator on the batch
    (:func:`startrack.pipeline.estimators.make_estimator`);
-6. photometry (:func:`startrack.pipeline.photometry.photometry`);
+6. photometry (:func:`startrack.pipeline.photometry.photometry`) and the LOW_SNR flag;
 7. :func:`camera_columns`: angles and unit vectors with a camera.
 
 :func:`find_stars` runs stages 1 to 3 and :func:`measure_stars` stages 4 to 6;
@@ -52,7 +52,6 @@ import numpy as np
 
 from startrack.acquire import (
     as_search_frame,
-    blend_flags,
     default_saturation,
     estimate_background,
     extract_rois,
@@ -62,8 +61,16 @@ from startrack.acquire import (
     threshold_level,
     tracking_centres,
 )
+from startrack.acquire.quality import (
+    blend_reach,
+    low_snr_flags,
+    neighbour_flags,
+    psf_residual_flags,
+    secondary_peak_flags,
+)
 from startrack.centroid import estimate_with_flags
 from startrack.errors import FrameError, ParameterError, ShapeError
+from startrack.flags import Flag
 from startrack.io import to_grey
 from startrack.pipeline.estimators import make_estimator, resolve_lut, round_sigma
 from startrack.pipeline.photometry import photometry
@@ -158,31 +165,45 @@ def prepare_frame(frame):
     """A 2-D real frame and the dtype it came with.
 
     RGB(A) images become grey by :func:`startrack.io.to_grey` (mean of R, G,
-    B); bool frames become uint8. Never a copy of a 2-D real frame.
+    B). Every integer dtype (int8 ... uint64, negative values included) and
+    float16/32/64 is accepted as it is. Never a copy of a 2-D real frame.
 
     Raises
     ------
     FrameError
-        Not 2-D or RGB/RGBA, or not real-valued.
+        Not 2-D or RGB/RGBA, or not real-valued; a bool frame (a mask, not an
+        image: pass it as ``mask=``, or ``frame.astype(np.uint8)`` for a
+        0/1 image).
     """
     arr = np.asarray(frame)
     orig_dtype = arr.dtype
+    if arr.dtype == np.bool_:
+        raise FrameError(
+            "`frame` has dtype bool (a mask, not an image): pass a mask as `mask=`, or convert a 0/1 image "
+            "explicitly with frame.astype(np.uint8)"
+        )
     if arr.ndim == 3 and arr.shape[2] in (1, 3, 4):
         arr = to_grey(arr)
     if arr.ndim != 2:
         raise FrameError(
             f"`frame` must be 2-D, or an RGB/RGBA image (H, W, 3|4) that becomes grey; got shape {arr.shape}"
         )
-    if arr.dtype == np.bool_:
-        arr = arr.astype(np.uint8)
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise FrameError(f"`frame` must hold real numbers (integer or float), got dtype {arr.dtype}")
     return arr, orig_dtype
 
 
 def check_predicted(mode: str, predicted):
-    """The predicted (x, y) positions for tracking (a Table gives its x, y); ParameterError without them."""
+    """The predicted (x, y) positions for tracking (a Table gives its x, y); ParameterError without them.
+
+    Positions given in another mode (which would ignore them) raise ParameterError too.
+    """
     if mode != "tracking":
+        if predicted is not None:
+            raise ParameterError(
+                f"`predicted` positions are used only in mode='tracking' (no maximum search); mode={mode!r} would "
+                "ignore them: pass mode='tracking', or drop `predicted`"
+            )
         return predicted
     if predicted is None:
         raise ParameterError("`predicted` positions are required in mode='tracking', got None")
@@ -282,7 +303,9 @@ def find_stars(frame, settings, *, predicted=None, mask=None, clock=None) -> Det
     frame, orig_dtype = prepare_frame(frame)
     meta = settings.frame_meta(frame.shape)
     predicted = check_predicted(settings.mode, predicted)
-    if frame.size == 0:
+    if frame.size == 0:  # an empty table, with the measurements of a frame without usable pixels
+        nan = float("nan")
+        meta.update({"noise_adu": nan, "noise_e": nan, "n_bad_pixels": 0, "background_adu": nan})
         return Detections(frame, meta)
     check_frame_fits_roi(frame, settings.roi)
     mask = check_mask(mask, frame.shape)
@@ -313,12 +336,15 @@ def find_stars(frame, settings, *, predicted=None, mask=None, clock=None) -> Det
 
 
 # -- stages 4 and 5: ROIs and centroids -----------------------------------------------------------
-def cut_rois(found: Detections, settings) -> RoiBatch:
+def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     """The ROI batch around the centres, in electrons above background, with its flags.
 
     EDGE (cut by the frame edge), SATURATED (a pixel at or above the
-    saturation level), HOT_PIXEL (a lone spike) and, in acquisition, BLENDED
-    (another centre inside the ROI). Pixels off the frame and bad pixels go
+    saturation level), HOT_PIXEL (a lone spike) and BLENDED: in acquisition,
+    another centre or a second significant local maximum within the blend
+    reach (:func:`startrack.acquire.quality.blend_reach` of the ROI and
+    `sigma_psf`, px); in both modes, with `sigma_psf`, a single PSF of that
+    radius that does not fit the ROI. Pixels off the frame and bad pixels go
     into the batch's mask; the centroid stage flags MASKED from it.
     """
     cx, cy, roi, bg, bad = found.x, found.y, settings.roi, found.background, found.bad
@@ -338,8 +364,42 @@ def cut_rois(found: Detections, settings) -> RoiBatch:
     rois_k = np.where(kept, rois_e, np.nan) if not kept.all() else rois_e
     flags = flags | hot_pixel_flags(rois_k, settings.hot_fraction)
     if settings.mode == "acquisition":
-        flags = flags | blend_flags(cx, cy, roi)
+        flags = flags | _second_source_flags(found, settings, sigma_psf)
+    if sigma_psf is not None:  # a saturated core does not follow the PSF: SATURATED says enough
+        k_fit = max(roi, FIT_WINDOW)
+        win, usable = (rois_e, kept) if k_fit == roi else _window_e(found, settings, k_fit)
+        # the model error is calibrated on stars with no other centre nearby (twice the blend reach)
+        alone = (flags == 0) & (neighbour_flags(found.x, found.y, 2 * blend_reach(roi, sigma_psf)) == 0)
+        fit = psf_residual_flags(win, usable, sigma_psf, found.noise_e, calibrate=alone, chi2_size=roi)[0]
+        flags = flags | np.where((flags & int(Flag.SATURATED)) == 0, fit, 0)
     return RoiBatch(rois_e, roi_mask, kept, flags)
+
+
+#: smallest window, px, on which the ROI stage fits a single PSF for BLENDED (a 3 x 3 ROI sees too little wing)
+FIT_WINDOW = 5
+
+
+def _window_e(found: Detections, settings, size: int):
+    """``size x size`` windows on the ROI centres in electrons above background (0 where not usable), and usable."""
+    cx, cy, bg = found.x, found.y, found.background
+    win, outside, _, _ = extract_rois(found.frame, cx, cy, size)
+    win = win.astype(np.float64)
+    win -= bg.level if np.ndim(bg.level) == 0 else extract_rois(bg.level, cx, cy, size)[0]
+    win *= settings.gain_e_per_adu
+    usable = ~outside
+    if found.bad is not None:
+        usable &= ~extract_rois(found.bad, cx, cy, size)[0]
+    usable &= np.isfinite(win)
+    return np.where(usable, win, 0.0), usable
+
+
+def _second_source_flags(found: Detections, settings, sigma_psf):
+    """BLENDED: another centre, or a second significant maximum above the detection level, within the blend reach."""
+    reach = blend_reach(settings.roi, sigma_psf)
+    flags = neighbour_flags(found.x, found.y, reach)
+    win, usable = _window_e(found, settings, 2 * reach + 3)
+    level_e = settings.threshold * float(found.background.noise) * settings.gain_e_per_adu
+    return flags | secondary_peak_flags(win, usable, level_e, found.noise_e)
 
 
 def centroid_rois(estimator, batch: RoiBatch):
@@ -371,7 +431,7 @@ def measure_stars(found: Detections, settings, sigma_psf, clock=None) -> dict:
     """
     clock = StageClock() if clock is None else clock
     with clock.stage("rois"):
-        batch = cut_rois(found, settings)
+        batch = cut_rois(found, settings, sigma_psf)
     with clock.stage("centroid"):
         lut = resolve_lut(settings.lut, round_sigma(sigma_psf))
         est = make_estimator(settings.estimator, sigma_psf=sigma_psf, roi=settings.roi,
@@ -382,6 +442,7 @@ def measure_stars(found: Detections, settings, sigma_psf, clock=None) -> dict:
         y = found.y + off[:, 1]
     with clock.stage("photometry"):
         phot = photometry(batch.rois_e, batch.kept, off, flags, found.noise_e, sigma_psf, settings.roi)
+        flags = flags | low_snr_flags(phot["core_snr"], settings.min_snr)
     cols = {
         "x": x,
         "y": y,

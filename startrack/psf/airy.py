@@ -11,7 +11,7 @@ from scipy.special import j0, j1
 
 from startrack._validate import check_odd_roi, check_positive
 from startrack.errors import ParameterError
-from startrack.psf.base import PSF, stamp_centres
+from startrack.psf.base import PSF, positive_number, stamp_centres
 from startrack.psf.image import ImagePSF
 
 
@@ -79,11 +79,8 @@ class Airy(PSF):
     samples: int | None = None
 
     def __post_init__(self):
-        check_positive("wavelength_um", self.wavelength_um)
-        check_positive("f_number", self.f_number)
-        check_positive("pixel_pitch_um", self.pixel_pitch_um)
-        for name in ("wavelength_um", "f_number", "pixel_pitch_um"):
-            object.__setattr__(self, name, float(getattr(self, name)))
+        for name, unit in (("wavelength_um", "um"), ("f_number", ""), ("pixel_pitch_um", "um")):
+            object.__setattr__(self, name, positive_number(name, getattr(self, name), unit))
         if self.samples is None:
             s = int(min(32, max(6, np.ceil(6.0 / self.scale_px))))
         else:

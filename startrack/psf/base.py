@@ -9,11 +9,31 @@ coordinates; a stamp's centre pixel is index ``k // 2`` and the centre
 
 from __future__ import annotations
 
-__all__ = ["PSF", "stamp_centres"]
+__all__ = ["PSF", "stamp_centres", "positive_number"]
 
 import numpy as np
 
 from startrack._validate import check_finite
+from startrack.errors import ParameterError
+
+
+def positive_number(name: str, value, unit: str = "") -> float:
+    """`value` as a float if it is one finite real number > 0; ParameterError naming `name` otherwise.
+
+    A one-element array or list is taken as its element. Strings, pairs,
+    longer arrays, None, NaN, inf and values <= 0 are refused; `unit` (e.g.
+    ``"px"``) goes into the message.
+    """
+    try:
+        arr = np.asarray(value)
+        ok = arr.size == 1 and arr.dtype.kind in "biuf"
+        x = float(arr.reshape(()).item()) if ok else float("nan")
+    except (TypeError, ValueError):
+        ok, x = False, float("nan")
+    if not (ok and np.isfinite(x) and x > 0):
+        what = f"a single finite number > 0{' (' + unit + ')' if unit else ''}"
+        raise ParameterError(f"`{name}` must be {what}, got {value!r} ({type(value).__name__})")
+    return x
 
 
 def stamp_centres(x0, y0):

@@ -17,30 +17,33 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from startrack._validate import check_finite, check_odd_roi, check_positive
-from startrack.psf.base import PSF, stamp_centres
+from startrack._validate import check_finite, check_odd_roi
+from startrack.errors import ParameterError
+from startrack.psf.base import PSF, positive_number, stamp_centres
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
 def _signed_tail(e):
-    """(T, upper) with T = Phi(-|e|), the normal tail beyond |e|, and upper = e > 0.
+    """(s, upper): s = Phi(e) - [e > 0], formed from the tail Phi(-|e|), and upper = e > 0.
 
-    Phi(e) = T where e <= 0 and 1 - T where e > 0; differences of Phi are then
-    formed from tails so that small pixel fractions keep full relative precision.
+    s is the normal tail beyond |e| with the sign of -e. A difference of Phi is
+    then Phi(hi) - Phi(lo) = s_hi - s_lo + ([hi > 0] - [lo > 0]): in both far
+    tails it is a difference of two small numbers, so small pixel fractions
+    keep full relative precision, at the cost of one ``ndtr`` per edge.
     """
-    return ndtr(-np.abs(e)), e > 0
-
-
-def _difference_of_tails(t_lo, up_lo, t_hi, up_hi):
-    """Phi(hi) - Phi(lo) for lo <= hi from the :func:`_signed_tail` of both ends."""
-    # both right of 0: T(lo) - T(hi); both left: T(hi) - T(lo); straddling: 1 - T(hi) - T(lo)
-    return np.where(up_lo, t_lo - t_hi, np.where(up_hi, 1.0 - t_hi - t_lo, t_hi - t_lo))
+    e = np.asarray(e)
+    up = e > 0
+    s = np.asarray(ndtr(-np.abs(e)))
+    np.negative(s, out=s, where=up)
+    return s, up
 
 
 def _cdf_difference(lo, hi):
-    """Phi(hi) - Phi(lo) for lo <= hi, from the tails (exact to rounding in both far tails)."""
-    return _difference_of_tails(*_signed_tail(lo), *_signed_tail(hi))
+    """Phi(hi) - Phi(lo) for lo <= hi, exact to rounding in both far tails."""
+    s_lo, up_lo = _signed_tail(lo)
+    s_hi, up_hi = _signed_tail(hi)
+    return s_hi - s_lo + (up_hi != up_lo)
 
 
 def pixel_integrated_gaussian(x, x0, sigma):
@@ -113,8 +116,10 @@ def gaussian_profiles(x0, k: int, sigma, *, deriv: bool = True):
     edges = np.arange(k + 1, dtype=np.float64) - (k // 2 + 0.5)
     # edge-major, (k + 1, n), so that every elementwise pass runs over long rows
     e = (edges[:, None] - x0[None, :]) * (1.0 / sigma)
-    t, up = _signed_tail(e)
-    f = _difference_of_tails(t[:-1], up[:-1], t[1:], up[1:]).T.copy()
+    sgn, up = _signed_tail(e)
+    f = sgn[1:] - sgn[:-1]
+    f += up[1:] != up[:-1]
+    f = f.T.copy()
     if not deriv:
         return f
     np.multiply(e, e, out=e)
@@ -132,8 +137,9 @@ class PixelGaussian(PSF):
     Parameters
     ----------
     sigma : float
-        PSF radius sigma_g in pixels, > 0 (the paper's sigma_g; FWHM =
-        2.3548 sigma).
+        PSF radius sigma_g in pixels, a single finite number > 0 (the
+        paper's sigma_g; FWHM = 2.3548 sigma). A pair is refused
+        (ParameterError): this PSF is round.
 
     Notes
     -----
@@ -154,8 +160,12 @@ class PixelGaussian(PSF):
     sigma: float
 
     def __post_init__(self):
-        check_positive("sigma", self.sigma)
-        object.__setattr__(self, "sigma", float(self.sigma))
+        if np.ndim(self.sigma) == 1 and np.size(self.sigma) == 2:
+            raise ParameterError(
+                f"`sigma` must be a single number > 0 (px), got the pair {self.sigma!r}: PixelGaussian is round; "
+                "an elliptical PSF is a (sigma_x, sigma_y) `sigma_psf` of the estimators and the pipeline"
+            )
+        object.__setattr__(self, "sigma", positive_number("sigma", self.sigma, "px"))
 
     # -- 1-D -------------------------------------------------------------
     def profile_1d(self, x0, size: int) -> np.ndarray:

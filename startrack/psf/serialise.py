@@ -30,8 +30,9 @@ def psf_from_dict(d: dict) -> PSF:
     Raises
     ------
     ParameterError
-        An unknown type, or an ImagePSF description without its image (images
-        over 10,000 samples are not stored).
+        Not a dict, an unknown type, a missing parameter, or an ImagePSF
+        description without its image (images over 10,000 samples are not
+        stored).
 
     Examples
     --------
@@ -39,7 +40,14 @@ def psf_from_dict(d: dict) -> PSF:
     >>> psf_from_dict(PixelGaussian(0.7).describe())
     PixelGaussian(sigma=0.7)
     """
+    if not isinstance(d, dict):
+        raise ParameterError(f"`psf` description must be a dict with a 'type', got {type(d).__name__}")
     kind = d.get("type")
+    needed = {"PixelGaussian": ("sigma",), "Airy": ("wavelength_um", "f_number", "pixel_pitch_um"),
+              "ImagePSF": ("oversampling",)}.get(kind, ())
+    missing = [k for k in needed if k not in d]
+    if missing:
+        raise ParameterError(f"`psf` {kind} description lacks {missing}; it has {sorted(d)}")
     if kind == "PixelGaussian":
         return PixelGaussian(d["sigma"])
     if kind == "Airy":

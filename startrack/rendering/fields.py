@@ -21,7 +21,7 @@ from startrack.detector import Detector
 from startrack.errors import ParameterError, ShapeError
 from startrack.io import sidecar_paths, write_frame, write_sidecar, write_truth
 from startrack.psf import PSF, psf_from_dict
-from startrack.rendering.frame import render
+from startrack.rendering.frame import check_render_memory, render
 from startrack.rendering.skyfield import render_sky
 from startrack.rendering.stars import random_stars
 from startrack.sky import as_attitude_matrix, matrix_to_quaternion, radecroll_from_matrix, read_bsc5
@@ -37,7 +37,16 @@ def _seed(seed):
 
 
 def _sidecar_base(kind, seed, psf, detector, stamp_size, noise, frame) -> dict:
-    """The sidecar settings every rendered frame carries (plain JSON types)."""
+    """The sidecar settings every rendered frame carries (plain JSON types).
+
+    ``adc_clipped_fraction`` (frames with noise): the fractions of pixels at
+    0 ADU and at full scale (:meth:`Detector.adc_clipping`); more than
+    :data:`~startrack.detector.ADC_CLIP_WARN_FRACTION` at 0 means the
+    read-noise distribution was cut (the detector logged a warning).
+    """
+    clip = None
+    if noise:
+        clip = {k: round(float(v), 9) for k, v in detector.adc_clipping(frame).items()}
     return {
         "startrack_version": __version__,
         "kind": kind,
@@ -48,6 +57,7 @@ def _sidecar_base(kind, seed, psf, detector, stamp_size, noise, frame) -> dict:
         "stamp_size": None if stamp_size is None else int(stamp_size),
         "noise": bool(noise),
         "frame_dtype": str(frame.dtype),
+        "adc_clipped_fraction": clip,
     }
 
 
@@ -78,6 +88,7 @@ def render_field(
     if tuple(check_frame_shape("shape", shape)) != tuple(detector.shape):
         raise ShapeError(f"`shape` {tuple(shape)} differs from the detector shape {detector.shape}")
     star_rng, noise_rng = _seed(seed)
+    check_render_memory(n_stars, detector.shape, psf, stamp_size)  # before the star table is made
     stars = random_stars(n_stars, shape, flux_range_e, star_rng, margin=margin, min_separation=min_separation)
     frame, truth = render(stars, psf, detector, rng=noise_rng, noise=noise, stamp_size=stamp_size)
     settings = {

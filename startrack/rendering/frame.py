@@ -20,7 +20,7 @@ for sky fields) where known.
 
 from __future__ import annotations
 
-__all__ = ["mean_signal", "render"]
+__all__ = ["mean_signal", "render", "render_memory", "check_render_memory"]
 
 import numpy as np
 
@@ -28,8 +28,9 @@ from startrack._validate import check_frame_shape
 from startrack.detector import Detector
 from startrack.errors import ParameterError
 from startrack.flags import Flag
+from startrack.limits import array_bytes, check_memory
 from startrack.psf import PSF
-from startrack.rendering.stars import check_stars
+from startrack.rendering.stars import as_generator, check_stars
 from startrack.table import Table
 
 
@@ -37,8 +38,8 @@ def _stamp_size(psf, stamp_size, shape):
     k = psf.stamp_size() if stamp_size is None else stamp_size
     try:
         k_int = int(k)
-        ok = k_int == k and k_int >= 1 and k_int % 2 == 1
-    except (TypeError, ValueError):
+        ok = bool(k_int == k) and k_int >= 1 and k_int % 2 == 1
+    except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:
         raise ParameterError(f"`stamp_size` must be an odd integer >= 1, got {k!r}")
@@ -48,6 +49,78 @@ def _stamp_size(psf, stamp_size, shape):
             f"or a larger frame"
         )
     return k_int
+
+
+#: peak bytes per frame pixel of a noisy render: the mean image, its copy with background, the Poisson
+#: draw, the float frame and the read noise (five float64 arrays) plus the output
+_BYTES_PER_PIXEL = 48
+#: peak bytes per stamp pixel: the stamp, its flux-scaled copy, flat indices, the mask, the selected
+#: indices and weights, and the on-frame flux sum (float64 and int64 arrays)
+_BYTES_PER_STAMP_PIXEL = 56
+#: bytes per star outside the stamps: truth columns and the 3 x 3 saturation check
+_BYTES_PER_STAR = 400
+
+
+def render_memory(n_stars: int, shape, k: int) -> int:
+    """Estimated peak bytes of :func:`render` for `n_stars` stars on a frame of `shape` with k x k stamps.
+
+    Parameters
+    ----------
+    n_stars : int
+        Stars in the table.
+    shape : (int, int)
+        Frame shape (H, W), pixels.
+    k : int
+        Stamp size, pixels (``psf.stamp_size()`` by default).
+
+    Returns
+    -------
+    int
+        Bytes: 48 per frame pixel + 56 per stamp pixel + 400 per star (an
+        upper bound within a factor of about 2 of the measured peak).
+    """
+    h, w = shape
+    return (array_bytes(h, w, itemsize=_BYTES_PER_PIXEL) + array_bytes(n_stars, k, k, itemsize=_BYTES_PER_STAMP_PIXEL)
+            + array_bytes(n_stars, itemsize=_BYTES_PER_STAR))
+
+
+def _check_render_memory(n_stars, shape, k):
+    check_memory(
+        f"rendering {n_stars} star(s) with {k}x{k} stamps on a frame of `shape`={tuple(shape)}",
+        render_memory(n_stars, shape, k),
+        hint="use a smaller frame, fewer stars or a smaller `stamp_size`",
+    )
+
+
+def check_render_memory(n_stars, shape, psf: PSF, stamp_size=None) -> None:
+    """ParameterError when rendering `n_stars` stars of `psf` on a frame of `shape` would exceed the memory limit.
+
+    :func:`render` checks this itself; callers that build the star table
+    first (:func:`~startrack.rendering.render_field`) call it before, so that a
+    huge request is refused before the table is made. A `n_stars` that is
+    not an integer >= 0 is left for the star-table builder to name.
+
+    Parameters
+    ----------
+    n_stars : int
+        Stars to render.
+    shape : (int, int)
+        Frame shape (H, W), pixels.
+    psf : PSF
+        Its ``stamp_size()`` is the default stamp.
+    stamp_size : int, optional
+        Odd stamp size k.
+    """
+    h, w = check_frame_shape("shape", shape)
+    if not isinstance(psf, PSF):
+        raise ParameterError(f"`psf` must be a startrack.psf.PSF, got {type(psf).__name__}")
+    try:
+        n = int(n_stars)
+        ok = n == n_stars and n >= 0
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if ok:
+        _check_render_memory(n, (h, w), _stamp_size(psf, stamp_size, (h, w)))
 
 
 def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
@@ -77,6 +150,7 @@ def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
     stars = check_stars(stars)
     k = _stamp_size(psf, stamp_size, (h, w))
     n = len(stars)
+    _check_render_memory(n, (h, w), k)
     x = np.asarray(stars["x"], dtype=float)
     y = np.asarray(stars["y"], dtype=float)
     flux = np.asarray(stars["flux_e"], dtype=float)
@@ -140,13 +214,18 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     ------
     ParameterError
         Non-finite positions, negative or NaN fluxes, a stamp larger than the
-        frame, missing columns.
+        frame, missing columns, an `rng` that is not an int, a Generator or
+        None, or a request whose estimated memory (:func:`render_memory`)
+        exceeds the limit of :mod:`startrack.limits`.
     """
     if not isinstance(detector, Detector):
         raise ParameterError(f"`detector` must be a Detector, got {type(detector).__name__}")
     if not isinstance(psf, PSF):
         raise ParameterError(f"`psf` must be a startrack.psf.PSF, got {type(psf).__name__}")
     stars = check_stars(stars)
+    if not isinstance(noise, (bool, np.bool_, int, np.integer)):
+        raise ParameterError(f"`noise` must be True or False, got {noise!r} ({type(noise).__name__})")
+    gen = as_generator("rng", rng) if noise else None
     signal, flux_frame, flags = mean_signal(stars, psf, detector.shape, stamp_size=stamp_size)
     cols = {"id": stars["id"] if "id" in stars else np.arange(len(stars))}
     cols["x"] = np.asarray(stars["x"], dtype=float)
@@ -160,7 +239,7 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     truth = Table(cols, {"psf": psf.describe(), "detector": detector.describe()})
     mean = signal + detector.mean_background_e()  # finite and >= 0 by construction: no re-validation
     if noise:
-        frame = detector.record(mean, np.random.default_rng(rng))
+        frame = detector.record(mean, gen)
         level = detector.saturation_adu
     else:
         frame = mean

@@ -7,19 +7,49 @@ A star table is a :class:`~startrack.table.Table` with columns ``x``, ``y``
 
 from __future__ import annotations
 
-__all__ = ["MAX_FLUX_E", "random_stars", "check_stars", "stars_from_catalog"]
+__all__ = ["MAX_FLUX_E", "random_stars", "check_stars", "stars_from_catalog", "as_generator"]
 
 import numpy as np
 
-from startrack._validate import check_finite, check_frame_shape, check_nonnegative, check_positive
+from startrack._validate import check_count, check_finite, check_frame_shape, check_nonnegative, check_positive
 from startrack.camera import Camera
 from startrack.detector import Detector
 from startrack.errors import ParameterError, ShapeError
+from startrack.limits import array_bytes, check_memory
 from startrack.sky import V_ZERO_POINT_PHOTONS, apply_proper_motion, mag_to_electrons
 from startrack.table import Table
 
 #: largest star flux render accepts, electrons (numpy's Poisson sampler stops near 9e18)
 MAX_FLUX_E = 1e15
+#: peak bytes per star of random_stars: four columns and two float64 temporaries
+_BYTES_PER_STAR = 48
+#: peak bytes per star with a minimum separation: candidates (twice as many), k-d trees, pairs
+_BYTES_PER_STAR_SEPARATED = 400
+
+
+def as_generator(name: str, rng) -> np.random.Generator:
+    """``np.random.default_rng(rng)``; ParameterError naming `name` for anything it does not take.
+
+    Parameters
+    ----------
+    name : str
+        The parameter's name, for the message.
+    rng : None, int >= 0, sequence of ints, SeedSequence, BitGenerator or Generator
+        As :func:`numpy.random.default_rng` takes.
+    """
+    if isinstance(rng, (str, bytes, float, np.floating)):
+        ok = False
+    else:
+        try:
+            return np.random.default_rng(rng)
+        except (TypeError, ValueError):
+            ok = False
+    if not ok:
+        text = repr(rng)
+        text = text if len(text) <= 60 else text[:57] + "..."
+        raise ParameterError(
+            f"`{name}` must be None, an integer seed >= 0 or a numpy Generator, got {text} ({type(rng).__name__})"
+        )
 
 
 def random_stars(
@@ -57,29 +87,45 @@ def random_stars(
     -------
     Table
         Columns ``id`` (0..n-1), ``x``, ``y`` (px), ``flux_e``.
+
+    Raises
+    ------
+    ParameterError
+        A bad argument, a field too crowded for `min_separation`, or more
+        stars than fit in the memory limit of :mod:`startrack.limits` (about
+        48 bytes per star, 400 with `min_separation`).
     """
     from scipy.spatial import cKDTree  # heavy: loaded on first use
 
     h, w = check_frame_shape("shape", shape)
     try:
         n_int = int(n)
-        ok = n_int == n and n_int >= 0
-    except (TypeError, ValueError):
+        ok = bool(n_int == n) and n_int >= 0
+    except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:
         raise ParameterError(f"`n` must be an integer >= 0, got {n!r}")
     n = n_int
-    lo, hi = (float(v) for v in flux_range_e)
+    try:
+        lo, hi = (float(v) for v in flux_range_e)
+    except (TypeError, ValueError):
+        raise ParameterError(f"`flux_range_e` must be two numbers (lo, hi) in e-, got {flux_range_e!r}") from None
     check_positive("flux_range_e", [lo, hi])
     if hi < lo:
         raise ParameterError(f"`flux_range_e` must be (lo, hi) with lo <= hi, got {flux_range_e!r}")
-    check_nonnegative("margin", margin)
-    check_nonnegative("min_separation", min_separation)
+    for name, value in (("margin", margin), ("min_separation", min_separation)):
+        check_nonnegative(name, value)
+        if np.ndim(value) != 0:
+            raise ParameterError(f"`{name}` must be a single number >= 0 (px), got {value!r}")
+    margin, min_separation = float(margin), float(min_separation)
+    max_rounds = check_count("max_rounds", max_rounds)
     x_lo, x_hi = -0.5 + margin, w - 0.5 - margin
     y_lo, y_hi = -0.5 + margin, h - 0.5 - margin
     if n and (x_hi <= x_lo or y_hi <= y_lo):
         raise ParameterError(f"`margin` {margin!r} leaves no room on a frame of shape {(h, w)}")
-    rng = np.random.default_rng(rng)
+    per_star = _BYTES_PER_STAR if min_separation == 0 else _BYTES_PER_STAR_SEPARATED
+    check_memory(f"`n`={n} random stars", array_bytes(n, itemsize=per_star), hint="ask for fewer stars")
+    rng = as_generator("rng", rng)
     if min_separation == 0 or n <= 1:
         x = rng.uniform(x_lo, x_hi, n)
         y = rng.uniform(y_lo, y_hi, n)

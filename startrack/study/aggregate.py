@@ -10,7 +10,7 @@ estimators of :data:`THEORY_CORRECTION`) and the Cramer-Rao bound
 
 from __future__ import annotations
 
-__all__ = ["COLUMNS", "THEORY_CORRECTION", "aggregate"]
+__all__ = ["COLUMNS", "THEORY_CORRECTION", "aggregate", "result_problem"]
 
 import math
 
@@ -119,6 +119,63 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
         order = np.lexsort((table["sigma_psf"], table["roi"], est_idx, table["n_photons"], table["read_noise_e"]))
         table = table[order]
     return table
+
+
+def _is_count(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def result_problem(cfg: StudyConfig, task: dict, res) -> str:
+    """What is wrong with a task result read back from ``tasks.jsonl`` ("" when it can be summed).
+
+    A result (:func:`startrack.study.engine.run_task`) is a dict with
+    ``offsets`` (4 counts summing to at most the task's trial count) and
+    ``cells``: one entry per ``"label|roi"`` of `cfg`, either ``{"reason",
+    "n_failed"}`` (refused) or ``{"n_ok", "n_failed", "s1", "s2", "s4"}`` with
+    ``n_ok + n_failed`` equal to the task's trial count and s2, s4 >= 0.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+    task : dict
+        The task of :meth:`StudyConfig.tasks` the result claims to be.
+    res : object
+        The decoded ``result`` of the journal line.
+
+    Returns
+    -------
+    str
+        A short description of the first problem found, or "".
+    """
+    if not isinstance(res, dict):
+        return f"result is a {type(res).__name__}, not an object"
+    off = res.get("offsets")
+    n = task["n"]
+    if not (isinstance(off, list) and len(off) == 4 and all(_is_count(x) for x in off) and sum(off) <= n):
+        return f"`offsets` is not 4 counts summing to at most {n}"
+    cells = res.get("cells")
+    if not isinstance(cells, dict):
+        return "`cells` is missing or not an object"
+    want = {f"{spec.label}|{k}" for k in cfg.roi for spec in cfg.estimators}
+    if set(cells) != want:
+        extra, missing = sorted(set(cells) - want), sorted(want - set(cells))
+        return f"`cells` does not match the estimators and ROI sizes (missing {missing[:3]}, unknown {extra[:3]})"
+    for key, c in cells.items():
+        if not isinstance(c, dict):
+            return f"cell {key!r} is not an object"
+        if "reason" in c:
+            if not (isinstance(c["reason"], str) and c.get("n_failed") == n and _is_count(c.get("n_failed"))):
+                return f"refused cell {key!r} lacks a text `reason` or `n_failed` = {n}"
+            continue
+        if not all(_is_count(c.get(q)) for q in ("n_ok", "n_failed")) or c["n_ok"] + c["n_failed"] != n:
+            return f"cell {key!r}: `n_ok` + `n_failed` are not counts summing to {n}"
+        if not all(_is_number(c.get(q)) for q in ("s1", "s2", "s4")) or not (c["s2"] >= 0 and c["s4"] >= 0):
+            return f"cell {key!r}: power sums `s1`, `s2`, `s4` missing or not numbers (s2, s4 >= 0)"
+    return ""
 
 
 #: columns of the results table, in order (see :func:`startrack.study.run_study`)

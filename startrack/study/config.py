@@ -28,28 +28,49 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from startrack.errors import StudyError
+from startrack.limits import array_bytes, check_memory
+from startrack.rendering.stars import MAX_FLUX_E
 
 SCENARIOS = ("tracking", "acquisition", "frame")
 
 #: version of the task format; part of the configuration hash
 ENGINE_VERSION = 1
 
+#: bytes per grid value (the list, the tuple, the configuration's JSON text)
+_BYTES_PER_GRID_VALUE = 100
+#: bytes per task held by a run (the task dict, its journal record and its aggregated row)
+_BYTES_PER_TASK = 1000
+#: bytes per frame pixel of the frame scenario (the render, then the pipeline's float copies and maps)
+_BYTES_PER_FRAME_PIXEL = 112
+
 
 def grid(start: float, stop: float, step: float) -> list:
     """Inclusive arithmetic grid ``start, start + step, ..., stop`` (rounded to 1e-10).
 
-    Raises StudyError for a non-positive step or an inverted range.
+    Raises StudyError for a non-positive step or an inverted range, and
+    ParameterError for a grid too long for the memory limit of
+    :mod:`startrack.limits` (about 1100 bytes per value: each value of a
+    study grid makes at least one task).
 
     >>> grid(0.2, 0.5, 0.1)
     [0.2, 0.3, 0.4, 0.5]
     """
-    if not (np.isfinite(start) and np.isfinite(stop) and np.isfinite(step)):
-        raise StudyError(f"grid `start`, `stop`, `step` must be finite, got {start!r}, {stop!r}, {step!r}")
+    try:
+        ok = all(np.ndim(v) == 0 and np.asarray(v).dtype.kind in "biuf" and np.isfinite(v) for v in (start, stop, step))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise StudyError(f"grid `start`, `stop`, `step` must be finite numbers, got {start!r}, {stop!r}, {step!r}")
+    start, stop, step = float(start), float(stop), float(step)
     if step <= 0:
         raise StudyError(f"grid `step` must be > 0, got {step!r}")
     if stop < start:
         raise StudyError(f"grid is inverted: `stop` {stop!r} < `start` {start!r}")
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    n_float = math.floor((stop - start) / step + 1e-9) + 1.0
+    # each value of a study grid makes at least one task
+    check_memory(f"the grid {start!r}:{stop!r}:{step!r} of {n_float:.4g} values",
+                 n_float * (_BYTES_PER_GRID_VALUE + _BYTES_PER_TASK), hint="use a larger `step`")
+    n = int(n_float)
     return [round(start + i * step, 10) for i in range(n)]
 
 
@@ -126,6 +147,11 @@ def _as_grid(name: str, values, *, integer=False, positive=True, odd=False) -> t
             raise StudyError(f"`{name}` values must be integers, got {v!r}")
         if odd and (int(v) % 2 == 0 or v < 3):
             raise StudyError(f"`{name}` values must be odd integers >= 3, got {v!r}")
+    if name == "n_photons" and max(vals) > MAX_FLUX_E:
+        raise StudyError(
+            f"`n_photons` values must be <= {MAX_FLUX_E:g} e- (the range of the renderer's Poisson sampler), "
+            f"got {max(vals)!r}"
+        )
     if len(set(vals)) != len(vals):
         raise StudyError(f"`{name}` grid has repeated values: {vals}")
     if integer:
@@ -143,8 +169,9 @@ class StudyConfig:
         See :mod:`startrack.study`.
     sigma_psf, n_photons, roi, read_noise_e : sequence or dict
         Grid values (a list, a scalar, or ``{"start", "stop", "step"}``, both
-        ends inclusive). sigma_psf in px (> 0), n_photons in e- (> 0), roi odd
-        >= 3, read_noise_e in e- (>= 0). Default read noise 10 e- (the paper's).
+        ends inclusive). sigma_psf in px (> 0), n_photons in e- (> 0 and <=
+        1e15, the renderer's range), roi odd >= 3, read_noise_e in e- (>=
+        0). Default read noise 10 e- (the paper's).
     estimators : sequence of str, dict or EstimatorSpec
         With distinct labels.
     n_trials : int
@@ -160,6 +187,14 @@ class StudyConfig:
         Frame (H, W) of the frame scenario, px (ignored otherwise).
     frame_stars : int
         Stars per frame of the frame scenario (ignored otherwise).
+
+    Raises
+    ------
+    StudyError
+        A bad value (the message names the field).
+    ParameterError
+        A study whose tasks, or one task's arrays, would not fit the memory
+        limit of :mod:`startrack.limits` (:meth:`memory_bytes`).
     """
 
     scenario: str = "acquisition"
@@ -176,7 +211,7 @@ class StudyConfig:
     frame_stars: int = 16
 
     def __post_init__(self):
-        if self.scenario not in SCENARIOS:
+        if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
             raise StudyError(f"`scenario` must be one of {list(SCENARIOS)}, got {self.scenario!r}")
         object.__setattr__(self, "sigma_psf", _as_grid("sigma_psf", self.sigma_psf))
         object.__setattr__(self, "n_photons", _as_grid("n_photons", self.n_photons))
@@ -185,6 +220,8 @@ class StudyConfig:
         ests = self.estimators
         if isinstance(ests, (str, dict, EstimatorSpec)):
             ests = [ests]
+        if not isinstance(ests, (list, tuple)):
+            raise StudyError(f"`estimators` must be a name, a dict, an EstimatorSpec or a list of them, got {ests!r}")
         ests = tuple(EstimatorSpec.coerce(e) for e in ests)
         if not ests:
             raise StudyError("`estimators` is empty; give at least one estimator name")
@@ -215,6 +252,49 @@ class StudyConfig:
         if isinstance(fst, bool) or not isinstance(fst, (int, np.integer)) or fst < 1:
             raise StudyError(f"`frame_stars` must be an integer >= 1, got {fst!r}")
         object.__setattr__(self, "frame_stars", int(fst))
+        self._check_memory()
+
+    # -- size ---------------------------------------------------------------
+    def n_tasks(self) -> int:
+        """Number of tasks: (sigma_psf, Np, s_eta) groups x ceil(n_trials / block_size)."""
+        groups = len(self.sigma_psf) * len(self.n_photons) * len(self.read_noise_e)
+        return groups * -(-self.n_trials // self.block_size)
+
+    def task_memory_bytes(self) -> int:
+        """Estimated peak bytes of one task (one block of trials), see :mod:`startrack.study.engine`.
+
+        Patch scenarios: per trial 8 (4 P^2 + 8 kmax^2) + 200 bytes, P = kmax
+        + 2 m the patch side (m the search radius in acquisition): the
+        Poisson image and its noise, then the ROIs and the estimators'
+        arrays. Frame scenario: 112 bytes per frame pixel plus 1000 per
+        star.
+        """
+        kmax = max(self.roi)
+        n = min(self.block_size, self.n_trials)
+        if self.scenario == "frame":
+            h, w = self.frame_shape
+            return array_bytes(h, w, itemsize=_BYTES_PER_FRAME_PIXEL) + array_bytes(self.frame_stars, itemsize=1000)
+        p = kmax + 2 * (self.search_radius if self.scenario == "acquisition" else 0)
+        return array_bytes(n, itemsize=8 * (4 * p * p + 8 * kmax * kmax) + 200)
+
+    def memory_bytes(self) -> int:
+        """Estimated peak bytes of a run: 1000 per task plus the largest task (:meth:`task_memory_bytes`)."""
+        return self.n_tasks() * _BYTES_PER_TASK + self.task_memory_bytes()
+
+    def _check_memory(self):
+        n_tasks = self.n_tasks()
+        if self.scenario == "frame":
+            task = f"frames of `frame_shape`={self.frame_shape} with `frame_stars`={self.frame_stars}"
+        else:
+            task = (f"tasks of {min(self.block_size, self.n_trials)} trials (`roi` up to {max(self.roi)}, "
+                    f"`search_radius`={self.search_radius})")
+        check_memory(
+            f"a study of {n_tasks} task(s) (`n_trials`={self.n_trials}, `block_size`={self.block_size}, "
+            f"{len(self.sigma_psf)} sigma_psf x {len(self.n_photons)} n_photons x {len(self.read_noise_e)} "
+            f"read_noise_e values) with {task}",
+            self.memory_bytes(),
+            hint="use fewer trials, a smaller `block_size`, smaller ROIs or a coarser grid",
+        )
 
     # -- serialisation ------------------------------------------------------
     def to_dict(self) -> dict:
@@ -255,6 +335,7 @@ class StudyConfig:
     # -- tasks --------------------------------------------------------------
     def tasks(self) -> list:
         """All tasks in a fixed order: groups (sigma, Np, s_eta) by blocks."""
+        self._check_memory()  # again: the limit may have been lowered since the configuration was made
         nb = -(-self.n_trials // self.block_size)
         out = []
         for rn in self.read_noise_e:

@@ -14,8 +14,9 @@ __all__ = ["poisson_gaussian_information_ratio", "fisher_matrix", "crlb"]
 import numpy as np
 from scipy.special import gammaln
 
-from startrack._validate import check_choice, check_nonnegative
+from startrack._validate import check_choice, check_count, check_nonnegative
 from startrack.errors import ParameterError
+from startrack.limits import check_memory
 from startrack.psf import pixel_integrated_gaussian, pixel_integrated_gaussian_deriv
 from startrack.theory._common import as_noise, as_offset, as_photons, as_sigma, to_output
 
@@ -131,10 +132,10 @@ def fisher_matrix(mu, dmu, read_noise_e, *, background_e=0.0, likelihood: str = 
         :meth:`startrack.psf.PixelGaussian.stamp_deriv`, flattened).
     """
     check_choice("likelihood", likelihood, LIKELIHOODS)
-    mu = np.asarray(mu, dtype=float)
-    dmu = np.asarray(dmu, dtype=float)
-    s = as_noise(read_noise_e)
-    b = np.asarray(background_e, dtype=float)
+    mu = np.asarray(_real_input("mu", mu), dtype=float)
+    dmu = np.asarray(_real_input("dmu", dmu), dtype=float)
+    s = as_noise(_real_input("read_noise_e", read_noise_e))
+    b = np.asarray(_real_input("background_e", background_e), dtype=float)
     check_nonnegative("background_e", b)
     lam = mu + b[..., None] if b.ndim else mu + b
     var = lam + (s[..., None] ** 2 if s.ndim else s**2)
@@ -149,7 +150,8 @@ def fisher_matrix(mu, dmu, read_noise_e, *, background_e=0.0, likelihood: str = 
 
 def _n_quad_for(sigma) -> int:
     """Nodes per half-axis giving ~1e-8 relative accuracy of the periodic average."""
-    return int(np.clip(np.ceil(3.5 / float(sigma)), 4, 64))
+    with np.errstate(over="ignore"):  # sigma ~ 1e-308: inf, clipped to 64
+        return int(np.clip(np.ceil(3.5 / np.float64(sigma)), 4, 64))
 
 
 def _periodic_nodes(n_quad: int):
@@ -158,37 +160,82 @@ def _periodic_nodes(n_quad: int):
     return (k + 0.5) / (2.0 * n_quad)
 
 
+#: float64 arrays of the (S, q, r, Py, Px) grid alive at once in _crlb_var_x (mu, var, w, ax, ay, products)
+_GRID_ARRAYS = 10
+#: elements of that grid per group of items (average) or chunk (at given offsets), see crlb
+_GROUP_ELEMENTS = 3e6
+_CHUNK_ELEMENTS = 2e6
+
+
+def _real_input(name: str, value):
+    """`value` unchanged if it holds only real numbers; ParameterError naming `name` for strings, None, objects."""
+    try:
+        ok = np.asarray(value).dtype.kind in "biuf"
+    except (TypeError, ValueError):  # ragged sequences
+        ok = False
+    if not ok:
+        text = repr(value)
+        raise ParameterError(
+            f"`{name}` must be a number or an array of numbers, got {text if len(text) <= 60 else text[:57] + '...'} "
+            f"({type(value).__name__})"
+        )
+    return value
+
+
+def _check_crlb_memory(sigma_max: float, n_nodes: int, side: float, elements: float):
+    """ParameterError when the largest item's (n_nodes^2, side^2) grid does not fit the memory limit.
+
+    `side` is the grid side in pixels as a float (inf or huge for absurd sigmas, refused here).
+    """
+    side = float(side)
+    per_item = float(n_nodes) * float(n_nodes) * side * side  # Python floats: inf, never an exception
+    side_text = f"{side:.0f}" if side < 1e9 else f"{side:.3g}"
+    check_memory(
+        f"crlb with `sigma_psf`={sigma_max:g} px ({side_text}x{side_text} pixels x {n_nodes}^2 phase nodes)",
+        max(per_item, elements) * 8 * _GRID_ARRAYS,
+        hint="the bound needs the pixel grid out to 8.5 sigma_psf; use a smaller sigma_psf (or fewer `n_quad` nodes)",
+    )
+
+
 def _crlb_var_x(npv, sg, s, x0, y0, likelihood):
-    """[F^-1]_xx on an unbounded pixel grid; npv, sg, s: (S,), x0: (S, q), y0: (S, r) -> (S, q, r)."""
+    """[F^-1]_xx on an unbounded pixel grid; npv, sg, s: (S,), x0: (S, q), y0: (S, r) -> (S, q, r).
+
+    The Fisher matrix is F = Np G with G = sum f'_k f'_l w / (f + s^2 / Np)
+    (f the unit spot, w the exact-likelihood ratio or 1), so that it stays
+    finite for any Np up to the float range; [F^-1]_xx = G_yy / (Np det G).
+    """
     xmax = float(np.max(np.abs(x0))) if x0.size else 0.0
     ymax = float(np.max(np.abs(y0))) if y0.size else 0.0
     half = int(np.ceil(max(xmax, ymax) + 0.5 + 8.5 * float(np.max(sg)))) + 1
     pix = np.arange(-half, half + 1, dtype=float)
     sgc = sg[:, None, None]
-    fx = pixel_integrated_gaussian(pix, x0[..., None], sgc)  # (S, q, P)
-    dfx = pixel_integrated_gaussian_deriv(pix, x0[..., None], sgc)
-    fy = pixel_integrated_gaussian(pix, y0[..., None], sgc)  # (S, r, P)
-    dfy = pixel_integrated_gaussian_deriv(pix, y0[..., None], sgc)
-    npc = npv[:, None, None, None, None]
-    # mu over (S, q, r, Py, Px)
-    mu = npc * fy[:, None, :, :, None] * fx[:, :, None, None, :]
-    var = mu + (s**2)[:, None, None, None, None]
+    with np.errstate(over="ignore"):  # (x - x0) / sigma overflows for sigma ~ 1e-300: a zero derivative, F = 0
+        fx = pixel_integrated_gaussian(pix, x0[..., None], sgc)  # (S, q, P)
+        dfx = pixel_integrated_gaussian_deriv(pix, x0[..., None], sgc)
+        fy = pixel_integrated_gaussian(pix, y0[..., None], sgc)  # (S, r, P)
+        dfy = pixel_integrated_gaussian_deriv(pix, y0[..., None], sgc)
+    # the unit spot f over (S, q, r, Py, Px), and var / Np = f + s^2 / Np (inf for Np = 0)
+    f = fy[:, None, :, :, None] * fx[:, :, None, None, :]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # Np -> 0: inf, the bound is inf
+        noise_per_photon = np.where(npv > 0, s**2 / npv, np.inf)
+    var_n = f + noise_per_photon[:, None, None, None, None]
     if likelihood == "exact":
+        mu = npv[:, None, None, None, None] * f
         ratio = np.empty_like(mu)
         for i, si in enumerate(s):  # per distinct noise level: one table each
             ratio[i] = poisson_gaussian_information_ratio(mu[i], float(si))
-        w = ratio / var
+        w = ratio / var_n
     else:
-        w = 1.0 / var
+        w = 1.0 / var_n
     ax = fy[:, None, :, :, None] * dfx[:, :, None, None, :]
     ay = dfy[:, None, :, :, None] * fx[:, :, None, None, :]
-    n2 = npv[:, None, None] ** 2
-    fxx = n2 * np.sum(ax * ax * w, axis=(-2, -1))
-    fyy = n2 * np.sum(ay * ay * w, axis=(-2, -1))
-    fxy = n2 * np.sum(ax * ay * w, axis=(-2, -1))
-    det = fxx * fyy - fxy**2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(det > 0, fyy / det, np.inf)
+    gxx = np.sum(ax * ax * w, axis=(-2, -1))
+    gyy = np.sum(ay * ay * w, axis=(-2, -1))
+    gxy = np.sum(ax * ay * w, axis=(-2, -1))
+    det = gxx * gyy - gxy**2
+    n = npv[:, None, None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.where((det > 0) & (n > 0), gyy / (det * n), np.inf)
 
 
 def crlb(
@@ -207,9 +254,14 @@ def crlb(
     Parameters
     ----------
     n_photons : array_like
-        Total photoelectrons Np (e-), >= 0; known (not a fitted parameter).
+        Total photoelectrons Np (e-), finite and >= 0; known (not a fitted
+        parameter). Any finite value works (the bound falls as 1/sqrt(Np)
+        once shot noise dominates).
     sigma_psf : array_like
-        PSF radius in px, > 0.
+        PSF radius in px, > 0. The bound sums an unbounded pixel grid out to
+        8.5 sigma_psf; a sigma_psf whose grid does not fit the memory limit
+        of :mod:`startrack.limits` (about 80 px with the default 4 GB) is
+        refused with ParameterError.
     read_noise_e : array_like
         Gaussian pixel noise sigma_eta (e-), >= 0.
     average : bool
@@ -253,10 +305,20 @@ def crlb(
     0.013
     """
     check_choice("likelihood", likelihood, LIKELIHOODS)
-    npv = as_photons(n_photons)
-    sg = as_sigma(sigma_psf)
-    s = as_noise(read_noise_e)
+    npv = as_photons(_real_input("n_photons", n_photons))
+    sg = as_sigma(_real_input("sigma_psf", sigma_psf))
+    s = as_noise(_real_input("read_noise_e", read_noise_e))
+    if n_quad is not None:
+        n_quad = check_count("n_quad", n_quad)
+    smax = float(np.max(sg)) if sg.size else 0.0
     if average:
+        if sg.size:  # the largest grid of one item: nodes^2 x side^2 (node counts fall as sigma grows)
+            su = np.unique(sg)
+            with np.errstate(over="ignore"):  # inf for absurd sigmas: clipped, or refused below
+                nq_u = np.clip(np.ceil(3.5 / su), 4, 64) if n_quad is None else np.full(su.size, float(n_quad))
+                side_u = 2 * np.ceil(1.0 + 8.5 * 1.25 * su) + 3
+                i = int(np.argmax(nq_u**2 * side_u**2))
+            _check_crlb_memory(float(su[i]), int(nq_u[i]), float(side_u[i]), _GROUP_ELEMENTS)
         shape = np.broadcast_shapes(npv.shape, sg.shape, s.shape)
         nb, sb, ssb = (np.broadcast_to(a, shape).ravel() for a in (npv, sg, s))
         out = np.empty(nb.size)
@@ -267,7 +329,7 @@ def crlb(
             nq = _n_quad_for(s_lo) if n_quad is None else int(n_quad)
             nodes = _periodic_nodes(nq)
             side = 2 * int(np.ceil(1.0 + 8.5 * 1.25 * s_lo)) + 3
-            max_items = max(1, int(3e6 // (nodes.size**2 * side**2)))  # bound memory per group
+            max_items = max(1, int(_GROUP_ELEMENTS // (nodes.size**2 * side**2)))  # bound memory per group
             j = i + 1
             while j < nb.size and j - i < max_items and sb[order[j]] <= 1.25 * s_lo and (
                 n_quad is not None or _n_quad_for(sb[order[j]]) == nq
@@ -276,11 +338,18 @@ def crlb(
             idx = order[i:j]
             q = np.broadcast_to(nodes, (idx.size, nodes.size))
             v = _crlb_var_x(nb[idx], sb[idx], ssb[idx], q, q, likelihood)
-            out[idx] = v.mean(axis=(1, 2))
+            with np.errstate(over="ignore"):
+                m = v.mean(axis=(1, 2))
+            big = np.isinf(m) & np.isfinite(v).all(axis=(1, 2))
+            if big.any():  # variances near the float maximum (Np ~ 1e-300, no pixel noise): average scaled
+                m[big] = (v[big] / (v.shape[1] * v.shape[2])).sum(axis=(1, 2))
+            out[idx] = m
             i = j
         return to_output(np.sqrt(out).reshape(shape))
-    x0 = as_offset("x0", x0)
-    y0 = as_offset("y0", y0)
+    x0 = as_offset("x0", _real_input("x0", x0))
+    y0 = as_offset("y0", _real_input("y0", y0))
+    if sg.size:
+        _check_crlb_memory(smax, 1, 2.0 * np.ceil(8.5 * smax + 1.0) + 5, _CHUNK_ELEMENTS)
     shape = np.broadcast_shapes(npv.shape, sg.shape, s.shape, x0.shape, y0.shape)
     nb, sb, ssb, xb, yb = (np.broadcast_to(a, shape).ravel() for a in (npv, sg, s, x0, y0))
     # the unbounded grid makes the bound 1-periodic: reduce the offsets to [-1/2, 1/2]
@@ -288,7 +357,7 @@ def crlb(
     out = np.empty(nb.size)
     order = np.argsort(sb)
     side = 2 * int(np.ceil(8.5 * sb.max() + 1.0)) + 5 if nb.size else 1  # |offsets| <= 1/2 now
-    chunk = max(1, int(2e6 // side**2))
+    chunk = max(1, int(_CHUNK_ELEMENTS // side**2))
     for i in range(0, nb.size, chunk):  # loop over memory chunks only
         idx = order[i : i + chunk]
         v = _crlb_var_x(nb[idx], sb[idx], ssb[idx], xb[idx, None], yb[idx, None], likelihood)

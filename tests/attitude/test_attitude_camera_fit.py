@@ -162,9 +162,12 @@ def test_fixed_lens_bad_input(stars):
     with pytest.raises(ShapeError, match="`lens`"):
         identify(xy, SHAPE, None, lens=Camera.from_fov(FOV, (100, 200)), stars=stars)
     with pytest.raises(ParameterError, match="`lens` has a field of view"):
-        identify(xy, SHAPE, 12.0, lens=lens, stars=stars)
-    with pytest.raises(ParameterError, match="`fov_deg`.*`lens`"):
-        identify(xy, SHAPE, None, stars=stars)
+        identify(xy, SHAPE, 13.5, lens=lens, stars=stars)  # 18 % off, beyond the default 12 % tolerance
+    with pytest.raises(ParameterError, match="`lens` has a field of view"):
+        identify(xy, SHAPE, 12.0, lens=lens, stars=stars, fov_tolerance=0.01)
+    # neither `fov_deg` nor `lens`: the field of view is found from the scale-free patterns
+    free = identify(xy, SHAPE, None, stars=stars)
+    assert free.solved and free.fov_deg == pytest.approx(FOV, rel=2e-4)
     # a consistent nominal FOV is accepted; the fixed lens is kept
     res = identify(xy, SHAPE, 11.4, lens=lens, stars=stars)
     assert res.solved and res.focal_length_px == lens.focal_length_px and res.k1 == 0.0

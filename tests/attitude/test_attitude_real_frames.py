@@ -105,9 +105,19 @@ def test_blind_frames_agree_with_the_nominal_pointings(solutions):
     assert sep == pytest.approx(20.0, abs=0.3)
 
 
-def test_wrong_fov_gives_no_false_solution(frames):
+def test_wrong_fov_gives_no_false_solution(frames, solutions):
     f = frames["Alt60_Azi-45"]
+    right = solutions["Alt60_Azi-45"][0]
+    # 12 % and 14 % off: outside a 1 % tolerance no solution; inside the default 12 % (+ the centroid margin)
+    # the right one, never a false one
     for fov in (10.0, 13.0):
+        res, _ = solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation, fov_tolerance=0.01)
+        assert not res.solved
+        assert "field of view" in res.reason
+        res, _ = solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation)
+        if res.solved:
+            assert angular_separation(res.rotation[2], right.rotation[2]) / RAD_PER_ARCSEC < 2.0
+    for fov in (8.0, 16.0):  # 30 % off
         res, _ = solve_frame(f.data, fov, epoch=f.epoch, saturation=f.saturation)
         assert not res.solved
         assert "field of view" in res.reason

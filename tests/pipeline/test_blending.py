@@ -1,0 +1,193 @@
+"""BLENDED and LOW_SNR in the pipeline: close pairs, crowded fields, noise peaks, isolated stars.
+
+Frames are float, background 100 e- plus Gaussian read and shot noise, stars
+rendered exactly (``startrack.rendering.mean_signal``); the references are
+the true positions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from startrack.acquire.quality import blend_reach, low_snr_flags, neighbour_flags, secondary_peak_flags
+from startrack.flags import Flag
+from startrack.pipeline import process_frame, process_frames
+from startrack.pipeline.settings import PipelineSettings
+from startrack.psf import PixelGaussian
+from startrack.rendering import mean_signal
+from startrack.table import Table
+
+BLENDED = int(Flag.BLENDED)
+LOW_SNR = int(Flag.LOW_SNR)
+SIGMA = 0.85
+NOISE = np.sqrt(10.0**2 + 100.0)
+
+
+def _frame(x, y, flux, shape, rng, sigma=SIGMA):
+    t = Table({"x": np.asarray(x, float), "y": np.asarray(y, float), "flux_e": np.broadcast_to(flux, len(x)) * 1.0})
+    s = mean_signal(t, PixelGaussian(sigma), shape)[0]
+    return 100.0 + s + np.sqrt(NOISE**2 + s) * rng.standard_normal(shape)
+
+
+def _pairs(n, sep, rng, flux=1e4, cell=32):
+    """n pairs in every other cell of a grid (the others get isolated stars, see _frame_with_singles)."""
+    g = int(np.ceil(np.sqrt(2 * n)))
+    c = np.arange(2 * n)
+    cx = (c % g) * cell + cell / 2 + rng.uniform(-0.5, 0.5, 2 * n)
+    cy = (c // g) * cell + cell / 2 + rng.uniform(-0.5, 0.5, 2 * n)
+    ax, ay = cx[0::2], cy[0::2]
+    th = rng.uniform(0, 2 * np.pi, n)
+    bx, by = ax + sep * np.cos(th), ay + sep * np.sin(th)
+    return ax, ay, bx, by, (g * cell, g * cell), np.stack([cx[1::2], cy[1::2]], 1)
+
+
+def _flags(t):
+    return np.asarray(t["flags"], dtype=np.int64)
+
+
+def test_two_stars_2px_apart_roi3_are_blended():
+    """Two equal stars 2 px apart with ROI 3: every detection near them carries BLENDED (it was NONE)."""
+    rng = np.random.default_rng(3)
+    ax, ay, bx, by, shape, lone = _pairs(100, 2.0, rng)
+    f = _frame(np.r_[ax, bx, lone[:, 0]], np.r_[ay, by, lone[:, 1]], 1e4, shape, rng)
+    for est in ("cog", "cog_lut", "mle"):
+        t = process_frame(f, estimator=est, roi=3, sigma_psf=SIGMA)
+        d, _ = cKDTree(np.stack([ax, ay], 1)).query(t.xy())
+        at_pair = d < 3.0
+        assert at_pair.sum() >= 100
+        assert np.all(_flags(t)[at_pair] & BLENDED), est
+
+
+def test_two_stars_2px_apart_roi3_blended_without_sigma():
+    """Without sigma_psf (no PSF fit), the second maximum hidden by the search's merge still flags the pair."""
+    rng = np.random.default_rng(4)
+    f = np.full((40, 40), 100.0) + NOISE * rng.standard_normal((40, 40))
+    f += mean_signal(Table({"x": [20.0, 22.0], "y": [20.0, 20.0], "flux_e": [2e4, 2e4]}), PixelGaussian(0.6),
+                     (40, 40))[0]
+    t = process_frame(f, estimator="cog", roi=3)
+    assert len(t) == 1 and t["flags"][0] & BLENDED
+
+
+def test_four_px_roi7_flagged_or_accurate():
+    """4 px apart with ROI 7: each star is flagged, lost in its neighbour's flagged detection, or within 0.1 px."""
+    rng = np.random.default_rng(5)
+    ax, ay, bx, by, shape, lone = _pairs(100, 4.0, rng)
+    truth = np.stack([np.r_[ax, bx, lone[:, 0]], np.r_[ay, by, lone[:, 1]]], 1)
+    f = _frame(truth[:, 0], truth[:, 1], 1e4, shape, rng)
+    for est in ("cog", "mle"):
+        t = process_frame(f, estimator=est, roi=7, sigma_psf=SIGMA)
+        clean = (_flags(t) & BLENDED) == 0
+        d, _ = cKDTree(truth).query(t.xy()[clean])
+        assert np.all(d <= 0.1), (est, d.max())
+
+
+def test_neighbour_shift_of_unflagged_pairs_below_0p1px():
+    """A few hundred pairs at 1-8 px, ROI 3/5/7: no unflagged star is shifted > 0.1 px by its neighbour.
+
+    The shift is the estimate with the neighbour minus the estimate without
+    it, on the same noise (scripts/blend_study.py measures the full table).
+    """
+    rng = np.random.default_rng(6)
+    worst = 0.0
+    for sep in (1.0, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0):
+        ax, ay, bx, by, shape, lone = _pairs(36, sep, rng)
+        sa = mean_signal(Table({"x": np.r_[ax, lone[:, 0]], "y": np.r_[ay, lone[:, 1]], "flux_e": np.full(72, 1e4)}),
+                         PixelGaussian(SIGMA), shape)[0]
+        sb = mean_signal(Table({"x": bx, "y": by, "flux_e": np.full(36, 1e4)}), PixelGaussian(SIGMA), shape)[0]
+        single = 100.0 + sa + np.sqrt(NOISE**2 + sa) * rng.standard_normal(shape)
+        pair = single + sb + np.sqrt(sb) * rng.standard_normal(shape)
+        for roi in (3, 5, 7):
+            for est in ("cog", "mle"):
+                tp = process_frame(pair, estimator=est, roi=roi, sigma_psf=SIGMA)
+                ts = process_frame(single, estimator=est, roi=roi, sigma_psf=SIGMA)
+                tp, ts = tp[np.all(np.isfinite(tp.xy()), 1)], ts[np.all(np.isfinite(ts.xy()), 1)]
+                a = np.stack([ax, ay], 1)
+                dp, ip = cKDTree(tp.xy()).query(a)
+                ds, is_ = cKDTree(ts.xy()).query(a)
+                # the first star's own detection: nearer to it than to its neighbour
+                own = (dp < 2.0) & (dp < np.hypot(*(tp.xy()[ip] - np.stack([bx, by], 1)).T)) & (ds < 1.0)
+                clean = own & ((_flags(tp)[ip] & BLENDED) == 0)
+                if clean.any():
+                    shift = np.hypot(*(tp.xy()[ip[clean]] - ts.xy()[is_[clean]]).T)
+                    worst = max(worst, float(shift.max()))
+    assert worst <= 0.1
+
+
+def test_crowded_frame_most_multi_star_detections_flagged():
+    """3000 stars on 256 x 256 (sigma 0.85, ROI 3, 1e3-3e4 e-): detections with two or more true stars in the ROI.
+
+    Measured: 57% of them carry BLENDED (before: none); the others mostly
+    hold a fainter second star about 1 px away (median flux ratio 0.22) at
+    an SNR near 19, where one star and two are hard to tell apart. Asserted
+    >= 45%.
+    """
+    rng = np.random.default_rng(7)
+    shape = (256, 256)
+    x, y = rng.uniform(2, 254, 3000), rng.uniform(2, 254, 3000)
+    flux = 10 ** rng.uniform(3, 4.5, 3000)
+    f = _frame(x, y, flux, shape, rng)
+    t = process_frame(f, estimator="cog_lut", roi=3, sigma_psf=SIGMA)
+    cx = np.asarray(t["roi_x"], float)
+    cy = np.asarray(t["roi_y"], float)
+    # two or more true stars inside the 3 x 3 ROI
+    near = cKDTree(np.stack([x, y], 1)).query_ball_point(np.stack([cx, cy], 1), r=1.5, p=np.inf)
+    multi = np.array([len(n) >= 2 for n in near])
+    frac = float(np.mean((_flags(t)[multi] & BLENDED) != 0))
+    assert multi.sum() > 200
+    assert frac >= 0.45, frac
+
+
+def test_isolated_bright_stars_are_not_flagged():
+    """A clean sparse field (300 stars >= 12 px apart, 1e3-1e5 e-): BLENDED on at most 1% (measured 0-0.3%)."""
+    rng = np.random.default_rng(8)
+    g = np.arange(20) * 25 + 12.0
+    xx, yy = np.meshgrid(g, g)
+    x = xx.ravel()[:300] + rng.uniform(-0.5, 0.5, 300)
+    y = yy.ravel()[:300] + rng.uniform(-0.5, 0.5, 300)
+    flux = 10 ** rng.uniform(3, 5, 300)
+    f = _frame(x, y, flux, (500, 500), rng)
+    for est, roi in (("cog_lut", 3), ("mle", 5), ("cog", 7)):
+        t = process_frame(f, estimator=est, roi=roi, sigma_psf=SIGMA)
+        d, _ = cKDTree(np.stack([x, y], 1)).query(t.xy())
+        real = d < 1.0
+        assert real.sum() >= 295
+        fl = _flags(t)[real]
+        assert np.mean((fl & BLENDED) != 0) <= 0.01, (est, roi)
+        assert not np.any(fl & LOW_SNR)
+
+
+def test_noise_peak_is_low_snr():
+    """A lone 6-sigma pixel on noise is detected and flagged LOW_SNR; a faint real star next to it is not."""
+    rng = np.random.default_rng(9)
+    f = _frame([40.2], [20.3], 600.0, (64, 64), rng)
+    f[30, 10] = 100.0 + 6.0 * NOISE
+    t = process_frame(f, estimator="cog", roi=3, sigma_psf=SIGMA)
+    i_noise = int(np.argmin(np.hypot(t["roi_x"] - 10, t["roi_y"] - 30)))
+    i_star = int(np.argmin(np.hypot(t["roi_x"] - 40, t["roi_y"] - 20)))
+    assert t["flags"][i_noise] & LOW_SNR
+    assert not t["flags"][i_star] & LOW_SNR
+    t0 = process_frame(f, estimator="cog", roi=3, sigma_psf=SIGMA, min_snr=0)
+    assert len(t0) == len(t) and not np.any(_flags(t0) & LOW_SNR)
+    t9 = process_frames([f], estimator="cog", roi=3, sigma_psf=SIGMA, min_snr=1e9)[0]
+    assert np.all(_flags(t9) & LOW_SNR)
+
+
+def test_min_snr_setting_validated():
+    assert PipelineSettings().min_snr == 3.5
+    assert PipelineSettings(min_snr=0).min_snr == 0.0
+    for bad in (-1, float("nan"), "3"):
+        with pytest.raises(ValueError, match="min_snr"):
+            PipelineSettings(min_snr=bad)
+
+
+def test_flag_helpers():
+    assert blend_reach(3, 0.85) == 3 and blend_reach(7, 0.85) == 6 and blend_reach(3) >= 2
+    assert neighbour_flags([0, 3, 10], [0, 0, 0], 3).tolist() == [BLENDED, BLENDED, 0]
+    assert low_snr_flags([1.0, 5.0, np.nan], 3.5).tolist() == [LOW_SNR, 0, LOW_SNR]
+    # a second peak 2 px from the centre of a 9 x 9 window; a plateau does not count
+    w = np.zeros((2, 9, 9))
+    w[0, 4, 4], w[0, 4, 6], w[0, 4, 5] = 1000.0, 900.0, 300.0
+    w[1, 3:6, 3:6] = 1000.0
+    assert secondary_peak_flags(w, np.ones(w.shape, bool), 50.0, 10.0).tolist() == [BLENDED, 0]
