@@ -7,7 +7,9 @@ star and a random direction to the second; every other cell holds an
 isolated star of the same flux. Background `--background` e-,
 read noise `--read-noise` e-, Gaussian shot noise; float frames. Every frame
 is processed with ``process_frame`` (acquisition, the known ``sigma_psf``,
-or none with ``--without-sigma``) for each estimator and ROI size.
+or none with ``--without-sigma``: the PSF tests then use the frame's radius)
+for each estimator and ROI size. ``docs/blending.md`` has the tables and the
+commands.
 
 Each true star is matched to the nearest detection within 2 px. Reported
 per (estimator, ROI, d):
@@ -28,6 +30,10 @@ by more than 0.1 px by its neighbour.
 Run::
 
     python scripts/blend_study.py --pairs 400 --json blend_study.json
+    python scripts/blend_study.py --pairs 400 --flux 2000 --json blend_study_2k.json
+    python scripts/blend_study.py --pairs 400 --estimators cog --without-sigma --flux 2000 --json nosigma_2k.json
+
+The exit status is 1 when an unflagged star is shifted by more than 0.1 px.
 """
 
 from __future__ import annotations
@@ -217,7 +223,8 @@ def main(argv=None):
     ap.add_argument("--read-noise", type=float, default=10.0, help="e- RMS")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--without-sigma", action="store_true",
-                    help="process without sigma_psf (no PSF-fit test; estimators that need no sigma, e.g. cog)")
+                    help="process without sigma_psf (the PSF tests use the frame's radius; "
+                         "estimators that need no sigma, e.g. cog)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()

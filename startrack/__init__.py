@@ -79,7 +79,7 @@ _LAZY = {
 }
 
 _SUBMODULES = {
-    "errors", "flags", "table", "registry", "psf", "detector", "sky", "camera", "theory", "io",
+    "errors", "flags", "table", "units", "limits", "registry", "psf", "detector", "sky", "camera", "theory", "io",
     "rendering", "acquire", "lut", "centroid", "attitude", "pipeline", "study", "paper", "plots", "demo", "cli",
 }
 

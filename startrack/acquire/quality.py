@@ -4,9 +4,10 @@ BLENDED has three tests, each vectorised over the ROI batch: another ROI
 centre within the blend reach (:func:`blend_reach`, :func:`neighbour_flags`),
 a second significant local maximum within the reach, found at the detection
 level before the search merges close maxima (:func:`secondary_peak_flags`),
-and, with a known PSF radius, a single PSF that does not fit: flux it would
-not put there, or the broadening and elongation of an unresolved pair
-(:func:`psf_fit`, :func:`shape_chi2`, :func:`psf_residual_flags`).
+and a single PSF that does not fit: flux it would not put there, or the
+broadening and elongation of an unresolved pair (:func:`psf_fit`,
+:func:`shape_chi2`, :func:`psf_residual_flags`), with the known PSF radius
+or, without one, the frame's own (:func:`frame_psf_sigma`).
 ``docs/blending.md`` has the measured separations at which they fire.
 """
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 __all__ = ["default_saturation", "saturation_flags", "hot_pixel_flags", "blend_flags", "blend_reach",
            "neighbour_flags", "secondary_peak_flags", "psf_fit", "shape_chi2", "psf_residual_flags", "low_snr_flags",
-           "REACH_SHIFT_PX", "REACH_SIGMA_PX", "MODEL_ERROR", "FALSE_RATE"]
+           "frame_psf_sigma", "REACH_SHIFT_PX", "REACH_SIGMA_PX", "MODEL_ERROR", "FALSE_RATE", "SHAPE_FALSE_RATE"]
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -96,8 +97,11 @@ REACH_SHIFT_PX = 0.05
 REACH_SIGMA_PX = 1.0
 #: smallest fractional model error per pixel of :func:`psf_residual_flags`
 MODEL_ERROR = 0.02
-#: false-alarm probability of each test of :func:`psf_residual_flags` on an isolated star of the model PSF
+#: false-alarm probability of the chi-square test of :func:`psf_residual_flags` on an isolated star of the model PSF
 FALSE_RATE = 1e-3
+#: false-alarm probability of the shape test of :func:`psf_residual_flags` (more sensitive: a 1 px pair is
+#: nearly a single broadened star, and an unflagged one is 0.5 px off)
+SHAPE_FALSE_RATE = 1e-2
 
 
 def _largest_sigma(sigma_psf):
@@ -258,7 +262,8 @@ def psf_fit(rois_e, kept, sigma_psf, noise_e: float, *, iterations: int = 3):
     kept : ndarray of bool of shape (n, k, k)
         The pixels that count.
     sigma_psf : float or (float, float)
-        PSF radius, px.
+        PSF radius, px (or a pair of arrays of shape (n,): one radius per
+        ROI).
     noise_e : float
         Background noise per pixel, e- RMS.
     iterations : int
@@ -388,6 +393,12 @@ def _quadratic(coef, fisher):
     return np.einsum("np,npq,nq->n", coef, fisher, coef)
 
 
+def _one_sided_shape(coef, fisher):
+    """The shape statistic c' F c with the negative part of the width change dropped (narrower is not a blend)."""
+    width = 0.5 * (coef[:, 0] + coef[:, 1])
+    return _quadratic(coef - np.minimum(width, 0.0)[:, None] * np.array([1.0, 1.0, 0.0]), fisher)
+
+
 def _chi2(r2, var, m2, eps):
     """Chi-square of each ROI with fractional model error `eps` (scalar or (n,))."""
     e2 = np.asarray(eps, dtype=np.float64).reshape(-1, 1, 1) ** 2
@@ -395,40 +406,48 @@ def _chi2(r2, var, m2, eps):
 
 
 def psf_residual_flags(rois_e, kept, sigma_psf, noise_e: float, *, false_rate: float = FALSE_RATE,
-                       model_error: float = MODEL_ERROR, calibrate=None, min_snr_calibration: float = 20.0,
-                       min_calibrators: int = 5, chi2_size=None):
+                       shape_false_rate: float = SHAPE_FALSE_RATE, model_error: float = MODEL_ERROR, calibrate=None,
+                       min_snr_calibration: float = 20.0, min_calibrators: int = 5, chi2_size=None):
     """BLENDED where a single PSF of the known radius does not fit the ROI (:func:`psf_fit`).
 
-    Two tests, each at the false-alarm probability `false_rate` for an
-    isolated star of exactly this PSF: the chi-square of the fit, with the
-    per-pixel variance ``noise_e**2 + model + (eps model)**2``, against its
-    quantile for the degrees of freedom (kept pixels - 3), which marks flux
-    that one star of radius `sigma_psf` would not put there (a second star
-    inside the ROI, or the wing of one beside it); and the shape statistic
-    of :func:`shape_chi2` against its chi-square(3) quantile, which marks the
-    broadening and elongation of an unresolved pair, measured from the
-    shape change of the calibrating ROIs (a real PSF that is a little wider
-    or elongated shifts them all alike: the median elongation and the lower
-    quartile of the width, as blends only widen); a star narrower than that
-    reference is not tested for width (one-sided). The
-    fractional model error eps is calibrated on the frame, so that a real
-    PSF that is not quite Gaussian does not flag every bright star: for each
-    ROI of `calibrate` (meant to be the isolated stars) with SNR >=
-    `min_snr_calibration`, the eps that brings the chi-square of its 3 x 3
-    core down to its degrees of freedom; eps is
-    twice the lowest decile of these, and at least `model_error`; with
-    fewer than `min_calibrators` such ROIs, eps is `model_error`.
-    Unresolved blends among the calibrating ROIs raise eps: a frame in which
-    most of them are blends flags fewer of its blends. Nothing is flagged
-    without `sigma_psf`.
+    Two tests: the chi-square of the fit, with the per-pixel variance
+    ``noise_e**2 + model + (eps model)**2``, against its quantile at
+    `false_rate` for the degrees of freedom (kept pixels - 3), which marks
+    flux that one star of radius `sigma_psf` would not put there (a second
+    star inside the ROI, or the wing of one beside it); and the shape
+    statistic of :func:`shape_chi2` against its chi-square(3) quantile at
+    `shape_false_rate`, which marks the broadening and elongation of an
+    unresolved pair. Both false-alarm rates are for an isolated star of
+    exactly this PSF; the shape statistic is weighed by each star's own
+    noise, so that its threshold follows the star's SNR. It is measured from
+    the frame's reference shape (a real PSF that is a little wider or
+    elongated shifts every star alike): first the calibrating ROIs' median
+    elongation and the lower quartile of their width (blends only widen),
+    then the median shape of the calibrating ROIs that pass the shape test
+    against that (the blends among them removed; a low quantile alone would
+    make a bright single star look wider than the reference by many of its
+    own sigmas). A star narrower than the reference is not tested for width
+    (one-sided). The fractional model error eps is calibrated on the frame,
+    so that a real PSF that is not quite Gaussian does not flag every bright
+    star: for each ROI of `calibrate` (meant to be the isolated stars) with
+    SNR >= `min_snr_calibration`, the eps that brings the chi-square of its
+    3 x 3 core down to its degrees of freedom; eps is twice the lowest decile
+    of these, and at least `model_error`; with fewer than `min_calibrators`
+    such ROIs, eps is `model_error`. Unresolved blends among the calibrating
+    ROIs raise eps: a frame in which most of them are blends flags fewer of
+    its blends. Nothing is flagged without `sigma_psf` (give the frame's,
+    :func:`frame_psf_sigma`).
 
     Parameters
     ----------
     rois_e, kept, sigma_psf, noise_e :
         As for :func:`psf_fit`.
     false_rate : float
-        False-alarm probability of each test for an isolated star of
-        exactly this PSF (default :data:`FALSE_RATE`).
+        False-alarm probability of the chi-square test for an isolated star
+        of exactly this PSF (default :data:`FALSE_RATE`).
+    shape_false_rate : float
+        False-alarm probability of the shape test (default
+        :data:`SHAPE_FALSE_RATE`).
     model_error : float
         Smallest fractional model error eps per pixel (default
         :data:`MODEL_ERROR`).
@@ -496,19 +515,96 @@ def psf_residual_flags(rois_e, kept, sigma_psf, noise_e: float, *, false_rate: f
     vals, inv = np.unique(np.maximum(dof_in, 1), return_inverse=True)
     lim = chdtri(vals, false_rate)[inv]
     coef, fisher = shape_chi2(d, kept, sigma_psf, params, kept / (var + eps**2 * m2))
+    shape_lim = chdtri(3, shape_false_rate)
     good_c = use & np.all(np.isfinite(coef), axis=1)
     if good_c.sum() >= min_calibrators:  # the frame's PSF differs from the model the same way for every star
         cc = coef[good_c]
         w_ref = np.quantile(0.5 * (cc[:, 0] + cc[:, 1]), 0.25)  # blends only widen: a low quantile
         e1_ref = np.median(0.5 * (cc[:, 0] - cc[:, 1]))  # blends elongate in random directions: the median
-        coef = coef - np.array([w_ref + e1_ref, w_ref - e1_ref, np.median(cc[:, 2])])
-    # one-sided: a star narrower than the reference is not a blend (drop the negative part of the width change)
-    width = 0.5 * (coef[:, 0] + coef[:, 1])
-    coef = coef - np.minimum(width, 0.0)[:, None] * np.array([1.0, 1.0, 0.0])
-    shape = _quadratic(coef, fisher)
+        ref = np.array([w_ref + e1_ref, w_ref - e1_ref, np.median(cc[:, 2])])
+        # the low quantile makes a single star look wider than the reference by a fraction of the
+        # calibrators' spread, many of its own sigmas for a bright one: the final reference is the median
+        # shape of the calibrators that pass the test against this first one (the blends among them removed)
+        passing = _one_sided_shape(cc - ref, fisher[good_c]) <= shape_lim
+        if passing.sum() >= min_calibrators:
+            ref = np.median(cc[passing], axis=0)
+        coef = coef - ref
+    shape = _one_sided_shape(coef, fisher)
     with np.errstate(invalid="ignore"):
-        bad = ok & (dof >= 1) & (((dof_in >= 1) & (chi2 > lim)) | ((dof >= 4) & (shape > chdtri(3, false_rate))))
+        bad = ok & (dof >= 1) & (((dof_in >= 1) & (chi2 > lim)) | ((dof >= 4) & (shape > shape_lim)))
     return np.where(bad, int(Flag.BLENDED), 0).astype(np.int64), eps
+
+
+def frame_psf_sigma(rois_e, kept, noise_e: float, calibrate=None, *, min_snr: float = 20.0, min_stars: int = 5,
+                    max_stars: int = 32, grid=(0.35, 3.0, 12), quantile: float = 0.25):
+    """The frame's typical PSF radius, px, from its bright isolated ROIs; None when too few.
+
+    For the ROIs of `calibrate` with a 3 x 3 SNR (paper Eq. 29) of at least
+    `min_snr` (at most `max_stars`, evenly spread over them: not the
+    brightest, which are the merged pairs), a single pixel-integrated Gaussian
+    (:func:`psf_fit`, radius fixed, flux and position free) is fitted for
+    each radius of a geometric grid (`grid`: first, last, count, px); each
+    ROI's chi-square curve is refined to its minimum by a parabola through
+    the three grid points around it, and the frame's radius is the median of
+    these per-ROI radii (robust to the few blends among them). It lets the
+    shape test of :func:`psf_residual_flags` run on a frame whose
+    ``sigma_psf`` is not given.
+
+    Parameters
+    ----------
+    rois_e : ndarray of shape (n, k, k), k >= 5
+        Windows in electrons above background (0 where not kept).
+    kept : ndarray of bool of shape (n, k, k)
+    noise_e : float
+        Background noise per pixel, e- RMS.
+    calibrate : ndarray of bool of shape (n,), optional
+        The ROIs that may be used (e.g. isolated ones with no other flag).
+    min_snr : float
+        Smallest 3 x 3 SNR of a used ROI.
+    min_stars : int
+        Fewest used ROIs for an answer (else None).
+    max_stars : int
+        Most used ROIs (the brightest).
+    grid : (float, float, int)
+        The trial radii, px.
+
+    Returns
+    -------
+    float or None
+        The radius, px, or None.
+    """
+    d = np.where(kept, np.asarray(rois_e, dtype=np.float64), 0.0)
+    n = len(d)
+    if n == 0 or d.shape[-1] < 5:
+        return None
+    h = d.shape[-1] // 2
+    core = d[:, h - 1 : h + 2, h - 1 : h + 2].reshape(n, -1).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        snr = core / np.sqrt(9.0 * float(noise_e) ** 2 + np.maximum(core, 0.0))
+    use = np.isfinite(snr) & (snr >= min_snr) & np.asarray(kept).reshape(n, -1).all(axis=1)
+    if calibrate is not None:
+        use &= np.asarray(calibrate, dtype=bool)
+    idx = np.nonzero(use)[0]
+    if len(idx) < min_stars:
+        return None
+    idx = idx[:: -(-len(idx) // max_stars)]  # evenly spread, not the brightest (merged pairs are the brightest)
+    du, ku = d[idx], np.asarray(kept, dtype=bool)[idx]
+    sig = np.geomspace(float(grid[0]), float(grid[1]), int(grid[2]))
+    # every (ROI, radius) at once: psf_fit takes one radius per row
+    dt = np.tile(du, (len(sig), 1, 1))
+    st = np.repeat(sig, len(idx))
+    m = psf_fit(dt, np.tile(ku, (len(sig), 1, 1)), (st, st), noise_e, iterations=2)[0]
+    chi = ((dt - m) ** 2 / (float(noise_e) ** 2 + np.maximum(m, 0.0))).sum(axis=(1, 2)).reshape(len(sig), -1).T
+    j = np.clip(np.argmin(chi, axis=1), 1, len(sig) - 2)
+    r = np.arange(len(idx))
+    lx = np.log(sig)
+    y0, y1, y2 = chi[r, j - 1], chi[r, j], chi[r, j + 1]
+    den = y0 - 2.0 * y1 + y2
+    step = lx[1] - lx[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        off = np.where(den > 0, 0.5 * (y0 - y2) / den, 0.0)
+    best = np.exp(lx[j] + np.clip(off, -1.0, 1.0) * step)
+    return float(np.quantile(best, quantile))
 
 
 def low_snr_flags(snr, min_snr: float):

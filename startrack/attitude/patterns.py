@@ -272,7 +272,7 @@ def _sha256(*arrays) -> str:
     h = hashlib.sha256()
     for a in arrays:
         h.update(str(a.dtype.str).encode())
-        h.update(memoryview(np.ascontiguousarray(a)).cast("B"))
+        h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
 
 

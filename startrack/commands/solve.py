@@ -1,8 +1,10 @@
-"""``startrack solve FRAME --fov-deg D``: lost-in-space attitude of a real or rendered frame.
+"""``startrack solve FRAME [--fov-deg D]``: lost-in-space attitude of a real or rendered frame.
 
 Examples::
 
-    startrack solve frame.tiff --fov-deg 11.4
+    startrack solve frame.tiff                  # field of view unknown: found and printed
+    startrack solve frame.tiff --fov-deg 11.4   # nominal field of view, +-12 % tolerated
+    startrack solve frame.tiff --fov-deg 11.4 --fov-tolerance 0.02 --timeout-ms 200
     startrack solve frame.tiff --fov-deg 11.4 --estimator cog_lut --roi 3 --sigma-psf auto --json -
     startrack solve frame.tiff --fov-deg 11.4 --overlay solved.png
     startrack solve a.tiff b.tiff c.tiff d.tiff --fov-deg 11.4 --calibrate
@@ -11,19 +13,32 @@ Several frames are solved one by one; ``--calibrate`` then fits one camera
 (focal length, k1, principal point) to all of them
 (:func:`startrack.attitude.calibrate_camera`) and prints it.
 
+Without ``--fov-deg`` the field of view is found from scale-free star
+patterns over the pattern database's range (5-30 deg) and printed.
+
+The pattern database is loaded from the cache, or built there on first use
+(one line on stderr says so; ``--no-progress`` silences it), and only for a
+frame with enough detections to be solved: a frame with fewer than
+``--min-matches`` detections is "not solved" at once.
+
 Exit code 0 when solved (every frame), 1 when a frame could not be solved (the
-reason is printed; with ``--calibrate``, when fewer than 2 frames solved), 2 on
-bad input. No science here: :func:`startrack.io.read_real_frame`,
-:func:`startrack.pipeline.solve_frame` and :func:`startrack.attitude.calibrate_camera`
-do the work.
+reason is printed, e.g. "time budget spent" after ``--timeout-ms``; with
+``--calibrate``, when fewer than 2 frames solved), 2 on bad input. No science
+here: :func:`startrack.io.read_real_frame`, :func:`startrack.pipeline.solve_frame`
+and :func:`startrack.attitude.calibrate_camera` do the work.
 """
 
 from __future__ import annotations
 
+import inspect
+import json
 import sys
 from pathlib import Path
 
-from startrack.attitude import calibrate_camera, predict_catalogue
+import numpy as np
+
+from startrack.attitude import calibrate_camera, identify, predict_catalogue, reference_stars
+from startrack.attitude.patterns import DEFAULT_FOV_RANGE, FORMAT_VERSION, cached_pattern_files, pattern_database
 from startrack.commands.options import (
     SigmaPsfOption,
     Status,
@@ -45,6 +60,13 @@ __all__ = ["register"]
 
 #: a number, a pair SX,SY (elliptical PSF) or 'auto' (fit on the frame)
 SIGMA_PSF = SigmaPsfOption(auto=True, pair=True)
+#: the solver's tolerated relative error of a nominal field of view, used when --fov-tolerance is not given
+FOV_TOLERANCE = inspect.signature(identify).parameters["fov_tolerance"].default
+#: the pattern database's settings that the solver's default database has (besides catalogue and range)
+DATABASE_DEFAULTS = {k: inspect.signature(pattern_database).parameters[k].default
+                     for k in ("stars_per_field", "bin_width")}
+#: build time of the default pattern database (5-30 deg) on one core, seconds (``startrack database build``: 3-4 s)
+BUILD_TIME_S = 5
 
 
 def register(subparsers) -> None:
@@ -53,17 +75,24 @@ def register(subparsers) -> None:
         "solve",
         help="lost-in-space star identification and attitude (RA, Dec, roll) of a frame",
         description="Detect and centroid the stars of FRAME, identify them against the Yale Bright Star "
-        "Catalogue from the nominal field of view alone, and fit attitude, focal length and one radial "
-        "distortion term. Prints RA, Dec, roll (tetra3 convention: roll is the angle of celestial north from "
+        "Catalogue from the nominal field of view or, without --fov-deg, from scale-free star patterns alone, and "
+        "fit attitude, focal length and one radial distortion term. "
+        "Prints RA, Dec, roll (tetra3 convention: roll is the angle of celestial north from "
         "image up, counter-clockwise), the field of view, RMS residuals and per-star residuals. With several "
         "frames of one camera and --calibrate, also fit one focal length, k1 and principal point to all of them.",
     )
     p.add_argument("frames", nargs="+", metavar="FRAME",
                    help="frame file(s) (PNG, TIFF, FITS; 8/16-bit, 12-bit shifted, RGB(A)); several frames of one "
                         "camera with --calibrate")
-    add_fov(p, required=True, help="nominal horizontal field of view, degrees (outer pixel edges)")
-    p.add_argument("--fov-tolerance", type=float, default=0.01, metavar="F",
-                   help="relative error of --fov-deg tolerated (default 0.01 = 1%%)")
+    add_fov(p, help="nominal horizontal field of view, degrees (outer pixel edges); default: unknown, found from "
+                    f"scale-free star patterns over {DEFAULT_FOV_RANGE[0]:g}-{DEFAULT_FOV_RANGE[1]:g} deg and printed")
+    p.add_argument("--fov-tolerance", type=float, default=None, metavar="F",
+                   help=f"relative error of --fov-deg tolerated (default {FOV_TOLERANCE:g} = "
+                        f"{100 * FOV_TOLERANCE:g}%%); smaller is faster when the field of view is well known")
+    p.add_argument("--timeout-ms", type=float, default=None, metavar="MS",
+                   help="time budget of the identification, milliseconds (> 0; the first frame's includes loading "
+                        "the pattern database, about 0.05 s, or building it on a first run): when spent, the frame is "
+                        "'not solved: time budget spent' (exit code 1); default none")
     add_estimator(p, default="cog")
     add_roi(p, default=5)
     SIGMA_PSF.add(p, help="PSF radius in px, a pair SX,SY (elliptical PSF), or 'auto' to fit it on the frame "
@@ -98,22 +127,115 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_solve)
 
 
-def _solve_one(path, args, status: bool = False):
+class _LazyDatabase:
+    """The pattern database of a run, loaded from the cache or built only when the solver first looks a pattern up.
+
+    The solver reads ``meta`` (catalogue, number of stars) and ``fov_range``
+    before it counts the detections; those are known without the database,
+    so a frame with too few detections never loads or builds it. Any other
+    attribute loads it (:func:`startrack.attitude.patterns.pattern_database`),
+    first saying on stderr, when it has to be built, that this takes a while.
+    """
+
+    def __init__(self, stars, fov_range, *, say: bool, tty: bool):
+        self._stars, self._fov_range, self._say, self._tty = stars, tuple(fov_range), say, tty
+        self._db = None
+        self.meta = {"catalog_key": stars.catalog_key, "n_stars": len(stars), "mag_limit": stars.mag_limit,
+                     "fov_range": list(self._fov_range)}
+
+    @property
+    def fov_range(self) -> tuple:
+        return self._fov_range
+
+    def _is_cached(self) -> bool:
+        """Whether the cache holds a file for this catalogue and range (its metadata only are read here)."""
+        want = {**self.meta, **DATABASE_DEFAULTS, "format_version": FORMAT_VERSION}
+        for path in cached_pattern_files():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    meta = json.loads(str(z["meta"]))
+            except Exception:  # an unreadable file: pattern_database warns and rebuilds it
+                continue
+            if all(_same(meta.get(k), v) for k, v in want.items()):
+                return True
+        return False
+
+    def _load(self):
+        if self._db is None:
+            if self._say and not self._is_cached():
+                clear = "\r\033[K" if self._tty else ""  # a status line or bar on the terminal gives way to it
+                lo, hi = self._fov_range
+                about = (f"about {BUILD_TIME_S} s" if self._fov_range == DEFAULT_FOV_RANGE else
+                         f"for fields of view {lo:.3g}-{hi:.3g} deg, a few seconds")
+                sys.stderr.write(f"{clear}building the pattern database (once, {about}) ...\n")
+                sys.stderr.flush()
+            self._db = pattern_database(self._stars, fov_range=self._fov_range)
+            self.meta = self._db.meta
+        return self._db
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._load(), name)
+
+
+def _same(a, b) -> bool:
+    """Metadata values equal after a JSON round trip (numbers to rounding)."""
+    if isinstance(b, (int, float, list, tuple)) and not isinstance(b, bool):
+        try:
+            return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float), rtol=1e-9, atol=0))
+        except (TypeError, ValueError):
+            return False
+    return a == b
+
+
+def _database_range(fov_deg):
+    """The field-of-view range of the pattern database the solver uses for `fov_deg` (as :func:`identify` picks it),
+    or None when that is not a valid range (the solver then reports the bad `fov_deg`)."""
+    lo, hi = DEFAULT_FOV_RANGE
+    if fov_deg is not None and not lo <= fov_deg <= hi:
+        lo, hi = max(fov_deg / 1.3, 0.5), min(fov_deg * 1.3, 60.0)
+    return (lo, hi) if np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo < hi <= 60.0 else None
+
+
+def _solve_one(path, args, status: bool = False, databases: dict | None = None, tty: bool = False):
     rf = read_real_frame(path, saturation=args.saturation)
     epoch = args.epoch if args.epoch is not None else rf.epoch
-    msg = (f"solving {Path(path).name}: identifying the stars in the catalogue (FOV {args.fov_deg:g} deg; "
-           "a first run also builds the pattern database)")
+    tol = FOV_TOLERANCE if args.fov_tolerance is None else args.fov_tolerance
+    fov = (f"FOV {args.fov_deg:g} deg +- {100 * tol:g}%" if args.fov_deg is not None else
+           f"FOV unknown, searched over {DEFAULT_FOV_RANGE[0]:g}-{DEFAULT_FOV_RANGE[1]:g} deg")
+    msg = f"solving {Path(path).name}: identifying the stars in the catalogue ({fov})"
     with Status(status, msg):
-        res, stars = _solve(rf, epoch, args)
+        database = _database(args, databases if databases is not None else {}, tty)
+        res, stars = _solve(rf, epoch, args, database)
     out = res.to_dict()
     out["frame"] = rf.describe()
     out["settings"] = {"estimator": args.estimator, "roi": args.roi, "sigma_psf": stars.meta.get("sigma_psf"),
                        "background": args.background, "threshold": args.threshold, "fov_deg_nominal": args.fov_deg,
+                       "fov_tolerance": tol if args.fov_deg is not None else None, "timeout_ms": args.timeout_ms,
                        "mag_limit": args.mag_limit}
     return rf, res, stars, out
 
 
-def _solve(rf, epoch, args):
+def _database(args, databases: dict, tty: bool):
+    """The run's (lazy) pattern database for ``--fov-deg`` and ``--mag-limit``, shared by its frames; None leaves the
+    choice (and the error for a field of view no database serves) to the solver."""
+    fov_range = _database_range(args.fov_deg)
+    if fov_range is None:
+        return None
+    key = (fov_range, args.mag_limit)
+    if key not in databases:
+        databases[key] = _LazyDatabase(reference_stars(mag_limit=args.mag_limit), fov_range,
+                                       say=not args.no_progress, tty=tty)
+    return databases[key]
+
+
+def _solve(rf, epoch, args, database=None):
+    kw = {} if args.fov_tolerance is None else {"fov_tolerance": args.fov_tolerance}
+    if args.timeout_ms is not None:
+        kw["timeout_ms"] = args.timeout_ms
+    if database is not None:
+        kw["database"] = database
     return solve_frame(
         rf.data,
         args.fov_deg,
@@ -126,11 +248,20 @@ def _solve(rf, epoch, args):
         saturation=rf.saturation,
         process_kw={"gain_e_per_adu": args.gain},
         elliptical_psf=args.elliptical_psf,
-        fov_tolerance=args.fov_tolerance,
         mag_limit=args.mag_limit,
         min_matches=args.min_matches,
         false_alarm=args.false_alarm,
+        **kw,
     )
+
+
+def _check_options(args) -> None:
+    """Refuse, before any work, a time budget that is not > 0 and a tolerance without a field of view."""
+    if args.timeout_ms is not None and not args.timeout_ms > 0:
+        raise ParameterError(f"`--timeout-ms` must be a number of milliseconds > 0, got {args.timeout_ms:g}")
+    if args.fov_tolerance is not None and args.fov_deg is None:
+        raise ParameterError(f"`--fov-tolerance`={args.fov_tolerance:g} is the tolerated error of `--fov-deg`: give "
+                             "`--fov-deg` too, or neither (the field of view is then found)")
 
 
 def _check_files(args) -> None:
@@ -150,11 +281,13 @@ def _cmd_solve(args) -> int:
         raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
     if args.overlay and len(args.frames) > 1:
         raise ParameterError(f"`--overlay` takes one FRAME, got {len(args.frames)}")
+    _check_options(args)
     _check_files(args)
     show = show_progress(args)
+    databases: dict = {}
     if len(args.frames) == 1 and not args.calibrate:
         args.frame = args.frames[0]
-        rf, res, stars, out = _solve_one(args.frame, args, status=show)
+        rf, res, stars, out = _solve_one(args.frame, args, status=show, databases=databases, tty=show)
         if args.overlay:
             _overlay(rf.data, stars, res, args)
         if args.json:
@@ -173,7 +306,7 @@ def _cmd_solve(args) -> int:
             args.frame = path
             if bar is not None:
                 bar.set_postfix_str(str(path)[-40:], refresh=True)
-            rf, res, stars, out = _solve_one(path, args)
+            rf, res, stars, out = _solve_one(path, args, databases=databases, tty=show)
             results.append(res)
             outs.append(out)
             if bar is not None:
@@ -261,7 +394,8 @@ def _print(res, rf, stars, args):
     print(f"RA        {res.ra_deg:.6f} deg")
     print(f"Dec       {res.dec_deg:.6f} deg")
     print(f"roll      {res.roll_deg:.6f} deg (north from image up, counter-clockwise)")
-    print(f"FOV       {res.fov_deg:.6f} deg (horizontal), focal length {res.focal_length_px:.2f} px, "
+    found = "; found from the star patterns, no --fov-deg given" if args.fov_deg is None else ""
+    print(f"FOV       {res.fov_deg:.6f} deg (horizontal{found}), focal length {res.focal_length_px:.2f} px, "
           f"k1 {res.k1:.5f}")
     print(f"residual  {res.rms_arcsec:.2f} arcsec RMS; per axis x {res.rms_px[0]:.4f} px, y {res.rms_px[1]:.4f} px")
     print(f"matches   {res.n_matches} of {res.n_predicted} catalogue stars on the frame ({res.n_fit} in the fit), "

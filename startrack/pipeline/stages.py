@@ -63,6 +63,7 @@ from startrack.acquire import (
 )
 from startrack.acquire.quality import (
     blend_reach,
+    frame_psf_sigma,
     low_snr_flags,
     neighbour_flags,
     psf_residual_flags,
@@ -343,8 +344,10 @@ def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     saturation level), HOT_PIXEL (a lone spike) and BLENDED: in acquisition,
     another centre or a second significant local maximum within the blend
     reach (:func:`startrack.acquire.quality.blend_reach` of the ROI and
-    `sigma_psf`, px); in both modes, with `sigma_psf`, a single PSF of that
-    radius that does not fit the ROI. Pixels off the frame and bad pixels go
+    `sigma_psf`, px); in both modes, a single PSF of radius `sigma_psf` (or,
+    when None, of the frame's radius measured on its bright isolated stars,
+    :func:`startrack.acquire.quality.frame_psf_sigma`) that does not fit the
+    ROI. Pixels off the frame and bad pixels go
     into the batch's mask; the centroid stage flags MASKED from it.
     """
     cx, cy, roi, bg, bad = found.x, found.y, settings.roi, found.background, found.bad
@@ -365,12 +368,14 @@ def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     flags = flags | hot_pixel_flags(rois_k, settings.hot_fraction)
     if settings.mode == "acquisition":
         flags = flags | _second_source_flags(found, settings, sigma_psf)
-    if sigma_psf is not None:  # a saturated core does not follow the PSF: SATURATED says enough
-        k_fit = max(roi, FIT_WINDOW)
-        win, usable = (rois_e, kept) if k_fit == roi else _window_e(found, settings, k_fit)
-        # the model error is calibrated on stars with no other centre nearby (twice the blend reach)
-        alone = (flags == 0) & (neighbour_flags(found.x, found.y, 2 * blend_reach(roi, sigma_psf)) == 0)
-        fit = psf_residual_flags(win, usable, sigma_psf, found.noise_e, calibrate=alone, chi2_size=roi)[0]
+    k_fit = max(roi, FIT_WINDOW)
+    win, usable = (rois_e, kept) if k_fit == roi else _window_e(found, settings, k_fit)
+    # the model error is calibrated on stars with no other centre nearby (twice the blend reach)
+    alone = (flags == 0) & (neighbour_flags(found.x, found.y, 2 * blend_reach(roi, sigma_psf)) == 0)
+    # without a known radius, the shape and fit tests use the frame's own, from its bright isolated stars
+    test_sigma = sigma_psf if sigma_psf is not None else frame_psf_sigma(win, usable, found.noise_e, alone)
+    if test_sigma is not None:  # a saturated core does not follow the PSF: SATURATED says enough
+        fit = psf_residual_flags(win, usable, test_sigma, found.noise_e, calibrate=alone, chi2_size=roi)[0]
         flags = flags | np.where((flags & int(Flag.SATURATED)) == 0, fit, 0)
     return RoiBatch(rois_e, roi_mask, kept, flags)
 

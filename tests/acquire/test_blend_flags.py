@@ -8,6 +8,7 @@ from scipy.special import chdtri
 
 from startrack.acquire.quality import (
     blend_reach,
+    frame_psf_sigma,
     low_snr_flags,
     neighbour_flags,
     psf_fit,
@@ -122,3 +123,25 @@ def test_low_snr_flags():
     assert low_snr_flags([0.5, 3.49, 3.5, 100.0, np.nan], 3.5).tolist() == [int(Flag.LOW_SNR)] * 2 + [0, 0] + [
         int(Flag.LOW_SNR)]
     assert not low_snr_flags([0.1, 2.0], 0.0).any()
+
+
+def test_frame_psf_sigma_recovers_the_radius():
+    """Bright isolated stars give the PSF radius within 2%; half of them 1 px pairs move it by < 3%; too few: None."""
+    rng = np.random.default_rng(2)
+    n, noise = 80, 14.0
+    kept = np.ones((n, 5, 5), bool)
+    for s in (0.6, 0.85, 1.5):
+        x0, y0 = rng.uniform(-0.5, 0.5, (2, n))
+        flux = 10 ** rng.uniform(3.5, 4.7, n)
+        mu = flux[:, None, None] * PixelGaussian(s).stamp(x0, y0, 5)
+        # every other ROI a second equal star 1 px away (merged pairs, the widest ROIs)
+        th = rng.uniform(0, 2 * np.pi, n)
+        mu2 = mu + np.where(np.arange(n)[:, None, None] % 2 == 1,
+                            flux[:, None, None] * PixelGaussian(s).stamp(x0 + np.cos(th), y0 + np.sin(th), 5), 0.0)
+        for m, tol in ((mu, 0.02), (mu2, 0.03)):
+            rois = m + np.sqrt(noise**2 + m) * rng.standard_normal(m.shape)
+            if m is mu:
+                assert frame_psf_sigma(rois, kept, noise, quantile=0.5) == pytest.approx(s, rel=tol)
+            assert frame_psf_sigma(rois, kept, noise) == pytest.approx(s, rel=tol)
+    assert frame_psf_sigma(rois[:4], kept[:4], noise) is None
+    assert frame_psf_sigma(rois, kept, noise, calibrate=np.zeros(n, bool)) is None

@@ -323,8 +323,9 @@ def test_ctrl_c_during_study_is_one_line_and_resumable(tmp_path):
 
 def test_ctrl_c_during_demo_is_one_line(tmp_path):
     start = time.perf_counter()
-    rc, err = _interrupt(["demo", "--size", "512", "--stars", "200", "--repeats", "50", "--out", "d"], tmp_path,
-                         lambda: time.perf_counter() - start > 4.0)
+    # enough repeats that the demo is still running (tens of seconds) when Ctrl-C arrives after 3 s
+    rc, err = _interrupt(["demo", "--size", "512", "--stars", "200", "--repeats", "5000", "--out", "d"], tmp_path,
+                         lambda: time.perf_counter() - start > 3.0)
     assert rc == EXIT_INTERRUPT, err
     # (while the package is still loading on a slow machine, the line has no command name)
     assert err.strip() in ("startrack demo: interrupted", "startrack: interrupted"), err

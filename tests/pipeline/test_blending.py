@@ -118,7 +118,7 @@ def test_neighbour_shift_of_unflagged_pairs_below_0p1px():
 def test_crowded_frame_most_multi_star_detections_flagged():
     """3000 stars on 256 x 256 (sigma 0.85, ROI 3, 1e3-3e4 e-): detections with two or more true stars in the ROI.
 
-    Measured: 57% of them carry BLENDED (before: none); the others mostly
+    Measured: 63% of them carry BLENDED (before: none); the others mostly
     hold a fainter second star about 1 px away (median flux ratio 0.22) at
     an SNR near 19, where one star and two are hard to tell apart. Asserted
     >= 45%.
@@ -191,3 +191,78 @@ def test_flag_helpers():
     w[0, 4, 4], w[0, 4, 6], w[0, 4, 5] = 1000.0, 900.0, 300.0
     w[1, 3:6, 3:6] = 1000.0
     assert secondary_peak_flags(w, np.ones(w.shape, bool), 50.0, 10.0).tolist() == [BLENDED, 0]
+
+
+#: the faintest equal stars (e- each) for which the 0.1 px guarantee is stated (3 x 3 SNR about 28)
+FAINT_FLUX = 2000.0
+
+
+def _unflagged_shifts(pair, single, ax, ay, bx, by, runs):
+    """Neighbour shifts (px) of the first stars whose own detection in `pair` is not BLENDED, per (est, roi, sigma)."""
+    out = []
+    a = np.stack([ax, ay], 1)
+    for est, roi, sg in runs:
+        tp = process_frame(pair, estimator=est, roi=roi, sigma_psf=sg)
+        ts = process_frame(single, estimator=est, roi=roi, sigma_psf=sg)
+        tp, ts = tp[np.all(np.isfinite(tp.xy()), 1)], ts[np.all(np.isfinite(ts.xy()), 1)]
+        dp, ip = cKDTree(tp.xy()).query(a)
+        ds, is_ = cKDTree(ts.xy()).query(a)
+        own = (dp < 2.0) & (dp <= np.hypot(*(tp.xy()[ip] - np.stack([bx, by], 1)).T)) & (ds < 1.0)
+        clean = own & ((_flags(tp)[ip] & BLENDED) == 0)
+        out.append(np.hypot(*(tp.xy()[ip[clean]] - ts.xy()[is_[clean]]).T))
+    return out
+
+
+@pytest.mark.parametrize("sigma_known", [True, False])
+def test_faint_close_pairs_unflagged_within_0p1px(sigma_known):
+    """At 2000 e- per star, pairs 1-2 px apart: no unflagged star shifted > 0.1 px, with sigma_psf given and without.
+
+    Below this flux the shape test loses the 1 px pairs (docs/blending.md:
+    2% of them unflagged at 1500 e-, a third at 1000 e-).
+    """
+    rng = np.random.default_rng(9)
+    runs = ([("cog_lut", 3, SIGMA), ("mle", 5, SIGMA), ("cog", 7, SIGMA)] if sigma_known
+            else [("cog", 3, None), ("cog", 5, None), ("cog", 7, None)])
+    for sep in (1.0, 1.5, 2.0):
+        ax, ay, bx, by, shape, lone = _pairs(300, sep, rng)
+        psf = PixelGaussian(SIGMA)
+        sa = mean_signal(Table({"x": np.r_[ax, lone[:, 0]], "y": np.r_[ay, lone[:, 1]],
+                                "flux_e": np.full(600, FAINT_FLUX)}), psf, shape)[0]
+        sb = mean_signal(Table({"x": bx, "y": by, "flux_e": np.full(300, FAINT_FLUX)}), psf, shape)[0]
+        single = 100.0 + sa + np.sqrt(NOISE**2 + sa) * rng.standard_normal(shape)
+        pair = single + sb + np.sqrt(sb) * rng.standard_normal(shape)
+        for (est, roi, _), shift in zip(runs, _unflagged_shifts(pair, single, ax, ay, bx, by, runs)):
+            assert len(shift) == 0 or shift.max() <= 0.1, (sep, est, roi, shift.max())
+
+
+@pytest.mark.parametrize("sigma_psf", [SIGMA, None])
+def test_faint_isolated_stars_rarely_flagged(sigma_psf):
+    """600 isolated stars of 2000 e- (sigma 0.85): BLENDED on at most 2% (measured 0.7% with the study's frames)."""
+    rng = np.random.default_rng(10)
+    g = np.arange(25) * 20 + 10.0
+    xx, yy = np.meshgrid(g, g)
+    x = xx.ravel()[:600] + rng.uniform(-0.5, 0.5, 600)
+    y = yy.ravel()[:600] + rng.uniform(-0.5, 0.5, 600)
+    f = _frame(x, y, FAINT_FLUX, (500, 500), rng)
+    for est, roi in (("cog", 3), ("cog", 7)):
+        t = process_frame(f, estimator=est, roi=roi, sigma_psf=sigma_psf)
+        d, _ = cKDTree(np.stack([x, y], 1)).query(t.xy())
+        real = d < 1.0
+        assert real.sum() >= 590
+        assert np.mean((_flags(t)[real] & BLENDED) != 0) <= 0.02, (est, roi)
+
+
+def test_isolated_bright_stars_without_sigma_are_not_flagged():
+    """The sparse field of test_isolated_bright_stars_are_not_flagged with no sigma_psf: BLENDED on at most 1%."""
+    rng = np.random.default_rng(8)
+    g = np.arange(20) * 25 + 12.0
+    xx, yy = np.meshgrid(g, g)
+    x = xx.ravel()[:300] + rng.uniform(-0.5, 0.5, 300)
+    y = yy.ravel()[:300] + rng.uniform(-0.5, 0.5, 300)
+    f = _frame(x, y, 10 ** rng.uniform(3, 5, 300), (500, 500), rng)
+    for roi in (3, 5, 7):
+        t = process_frame(f, estimator="cog", roi=roi)
+        d, _ = cKDTree(np.stack([x, y], 1)).query(t.xy())
+        real = d < 1.0
+        assert real.sum() >= 295
+        assert np.mean((_flags(t)[real] & BLENDED) != 0) <= 0.01, roi
