@@ -50,7 +50,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from startrack.flags import Flag  # noqa: E402
+from startrack.flags import BLEND_SUSPECT  # noqa: E402
 from startrack.pipeline import process_frame  # noqa: E402
 from startrack.psf import PixelGaussian  # noqa: E402
 from startrack.rendering import mean_signal  # noqa: E402
@@ -120,7 +120,7 @@ def cell_stats(pair_stars, single_stars, truth):
     fl = np.asarray(pair_stars["flags"], dtype=np.int64)
     xy = pair_stars.xy()
     found = j >= 0
-    blended = found & ((fl[np.maximum(j, 0)] & int(Flag.BLENDED)) != 0)
+    blended = found & ((fl[np.maximum(j, 0)] & int(BLEND_SUSPECT)) != 0)
     clean = found & ~blended
     err = np.full(len(pts), np.nan)
     err[clean] = np.hypot(*(xy[j[clean]] - pts[clean]).T)
@@ -150,7 +150,7 @@ def single_stats(stars, pts):
     j = locate(stars, pts)
     fl = np.asarray(stars["flags"], dtype=np.int64)
     found = j >= 0
-    blended = found & ((fl[np.maximum(j, 0)] & int(Flag.BLENDED)) != 0)
+    blended = found & ((fl[np.maximum(j, 0)] & int(BLEND_SUSPECT)) != 0)
     clean = found & ~blended
     err = np.hypot(*(stars.xy()[j[clean]] - pts[clean]).T)
     err = err[np.isfinite(err)]

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["Flag", "BAD", "EXCLUDE_SCORING", "EXCLUDE_ATTITUDE", "EXCLUDE_CALIBRATION", "describe"]
+__all__ = [
+    "Flag", "BAD", "BLEND_SUSPECT", "EXCLUDE_SCORING", "EXCLUDE_ATTITUDE", "EXCLUDE_CALIBRATION", "describe",
+]
 
 
 class Flag(enum.IntFlag):
@@ -34,8 +36,8 @@ class Flag(enum.IntFlag):
     LEFT_ROI = 1 << 7
     #: the true star lies wholly outside the frame (truth tables)
     OUTSIDE_FRAME = 1 << 8
-    #: a second source spoils the ROI: another detection or a second significant maximum within the blend
-    #: reach, or a single PSF of the known radius does not fit (:mod:`startrack.acquire.quality`)
+    #: a second, resolved source spoils the ROI: another detection or a second significant maximum within
+    #: the blend reach (:mod:`startrack.acquire.quality`)
     BLENDED = 1 << 9
     #: the ROI contains a hot pixel (single-pixel spike)
     HOT_PIXEL = 1 << 10
@@ -48,10 +50,18 @@ class Flag(enum.IntFlag):
     LOW_SNR = 1 << 13
     #: the star is partly outside the frame (truth tables)
     PARTLY_OUTSIDE = 1 << 14
+    #: a single PSF of the frame's width does not fit the spot: flux it would not put there, or the broadening
+    #: and elongation of an unresolved close pair; also set by a PSF unlike the model (on real optics, most
+    #: often far off axis), so it is a warning, not a reason to drop the star
+    PSF_MISMATCH = 1 << 15
 
 
 #: bits that make a centroid unusable (its x, y are NaN)
 BAD = Flag.ALL_MASKED | Flag.NONPOSITIVE_SUM | Flag.FIT_FAILED
+
+#: a neighbour may shift the centroid: a resolved second source (BLENDED) or an unresolved one (PSF_MISMATCH);
+#: stars with neither are within 0.1 px of where they would be alone (``docs/blending.md``)
+BLEND_SUSPECT = Flag.BLENDED | Flag.PSF_MISMATCH
 
 #: stars left out of accuracy statistics against truth: unusable, saturated or cut by the edge
 EXCLUDE_SCORING = BAD | Flag.SATURATED | Flag.EDGE

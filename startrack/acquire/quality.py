@@ -1,13 +1,16 @@
-"""ROI quality flags: SATURATED, HOT_PIXEL, BLENDED, LOW_SNR, and the default saturation level of a frame dtype.
+"""ROI quality flags: SATURATED, HOT_PIXEL, BLENDED, PSF_MISMATCH, LOW_SNR, and the default saturation of a dtype.
 
-BLENDED has three tests, each vectorised over the ROI batch: another ROI
-centre within the blend reach (:func:`blend_reach`, :func:`neighbour_flags`),
-a second significant local maximum within the reach, found at the detection
-level before the search merges close maxima (:func:`secondary_peak_flags`),
-and a single PSF that does not fit: flux it would not put there, or the
-broadening and elongation of an unresolved pair (:func:`psf_fit`,
+Close sources are found by three tests, each vectorised over the ROI batch.
+BLENDED (a resolved second source): another ROI centre within the blend reach
+(:func:`blend_reach`, :func:`neighbour_flags`), or a second significant local
+maximum within the reach, found at the detection level before the search
+merges close maxima (:func:`secondary_peak_flags`). PSF_MISMATCH (an
+unresolved one): a single PSF that does not fit, with flux it would not put
+there or the broadening and elongation of a close pair (:func:`psf_fit`,
 :func:`shape_chi2`, :func:`psf_residual_flags`), with the known PSF radius
-or, without one, the frame's own (:func:`frame_psf_sigma`).
+or, without one, the frame's own (:func:`frame_psf_sigma`). A PSF unlike the
+model (real optics off axis) also sets PSF_MISMATCH, which is why it is kept
+apart from BLENDED; ``startrack.flags.BLEND_SUSPECT`` is both.
 ``docs/blending.md`` has the measured separations at which they fire.
 """
 
@@ -408,7 +411,7 @@ def _chi2(r2, var, m2, eps):
 def psf_residual_flags(rois_e, kept, sigma_psf, noise_e: float, *, false_rate: float = FALSE_RATE,
                        shape_false_rate: float = SHAPE_FALSE_RATE, model_error: float = MODEL_ERROR, calibrate=None,
                        min_snr_calibration: float = 20.0, min_calibrators: int = 5, chi2_size=None):
-    """BLENDED where a single PSF of the known radius does not fit the ROI (:func:`psf_fit`).
+    """PSF_MISMATCH where a single PSF of the known radius does not fit the ROI (:func:`psf_fit`).
 
     Two tests: the chi-square of the fit, with the per-pixel variance
     ``noise_e**2 + model + (eps model)**2``, against its quantile at
@@ -466,7 +469,7 @@ def psf_residual_flags(rois_e, kept, sigma_psf, noise_e: float, *, false_rate: f
     Returns
     -------
     flags : ndarray of int64 of shape (n,)
-        BLENDED bits.
+        PSF_MISMATCH bits.
     eps : float
         The model error used.
     """
@@ -532,7 +535,7 @@ def psf_residual_flags(rois_e, kept, sigma_psf, noise_e: float, *, false_rate: f
     shape = _one_sided_shape(coef, fisher)
     with np.errstate(invalid="ignore"):
         bad = ok & (dof >= 1) & (((dof_in >= 1) & (chi2 > lim)) | ((dof >= 4) & (shape > shape_lim)))
-    return np.where(bad, int(Flag.BLENDED), 0).astype(np.int64), eps
+    return np.where(bad, int(Flag.PSF_MISMATCH), 0).astype(np.int64), eps
 
 
 def frame_psf_sigma(rois_e, kept, noise_e: float, calibrate=None, *, min_snr: float = 20.0, min_stars: int = 5,

@@ -20,6 +20,7 @@ from startrack.flags import Flag
 from startrack.psf import PixelGaussian, pixel_integrated_gaussian
 
 BLENDED = int(Flag.BLENDED)
+PSF_MISMATCH = int(Flag.PSF_MISMATCH)
 
 
 def test_blend_reach_follows_the_wing_of_the_psf():
@@ -113,8 +114,8 @@ def test_residual_flags_catch_a_star_inside_the_roi():
     kept = np.ones(a.shape, bool)
     fp, _ = psf_residual_flags(pair, kept, 0.85, noise, min_calibrators=10**9)
     fo, _ = psf_residual_flags(one, kept, 0.85, noise, min_calibrators=10**9)
-    assert np.mean(fp == BLENDED) > 0.95
-    assert np.mean(fo == BLENDED) < 0.03
+    assert np.mean(fp == PSF_MISMATCH) > 0.95
+    assert np.mean(fo == PSF_MISMATCH) < 0.03
     # nothing without a PSF radius
     assert not psf_residual_flags(pair, kept, None, noise)[0].any()
 

@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from startrack.acquire.quality import blend_reach, low_snr_flags, neighbour_flags, secondary_peak_flags
-from startrack.flags import Flag
+from startrack.flags import BLEND_SUSPECT, Flag
 from startrack.pipeline import process_frame, process_frames
 from startrack.pipeline.settings import PipelineSettings
 from startrack.psf import PixelGaussian
@@ -20,6 +20,8 @@ from startrack.rendering import mean_signal
 from startrack.table import Table
 
 BLENDED = int(Flag.BLENDED)
+#: a resolved or unresolved neighbour: what the 0.1 px guarantee is about
+SUSPECT = int(BLEND_SUSPECT)
 LOW_SNR = int(Flag.LOW_SNR)
 SIGMA = 0.85
 NOISE = np.sqrt(10.0**2 + 100.0)
@@ -57,7 +59,7 @@ def test_two_stars_2px_apart_roi3_are_blended():
         d, _ = cKDTree(np.stack([ax, ay], 1)).query(t.xy())
         at_pair = d < 3.0
         assert at_pair.sum() >= 100
-        assert np.all(_flags(t)[at_pair] & BLENDED), est
+        assert np.all(_flags(t)[at_pair] & SUSPECT), est
 
 
 def test_two_stars_2px_apart_roi3_blended_without_sigma():
@@ -67,7 +69,7 @@ def test_two_stars_2px_apart_roi3_blended_without_sigma():
     f += mean_signal(Table({"x": [20.0, 22.0], "y": [20.0, 20.0], "flux_e": [2e4, 2e4]}), PixelGaussian(0.6),
                      (40, 40))[0]
     t = process_frame(f, estimator="cog", roi=3)
-    assert len(t) == 1 and t["flags"][0] & BLENDED
+    assert len(t) == 1 and t["flags"][0] & SUSPECT
 
 
 def test_four_px_roi7_flagged_or_accurate():
@@ -78,7 +80,7 @@ def test_four_px_roi7_flagged_or_accurate():
     f = _frame(truth[:, 0], truth[:, 1], 1e4, shape, rng)
     for est in ("cog", "mle"):
         t = process_frame(f, estimator=est, roi=7, sigma_psf=SIGMA)
-        clean = (_flags(t) & BLENDED) == 0
+        clean = (_flags(t) & SUSPECT) == 0
         d, _ = cKDTree(truth).query(t.xy()[clean])
         assert np.all(d <= 0.1), (est, d.max())
 
@@ -108,7 +110,7 @@ def test_neighbour_shift_of_unflagged_pairs_below_0p1px():
                 ds, is_ = cKDTree(ts.xy()).query(a)
                 # the first star's own detection: nearer to it than to its neighbour
                 own = (dp < 2.0) & (dp < np.hypot(*(tp.xy()[ip] - np.stack([bx, by], 1)).T)) & (ds < 1.0)
-                clean = own & ((_flags(tp)[ip] & BLENDED) == 0)
+                clean = own & ((_flags(tp)[ip] & SUSPECT) == 0)
                 if clean.any():
                     shift = np.hypot(*(tp.xy()[ip[clean]] - ts.xy()[is_[clean]]).T)
                     worst = max(worst, float(shift.max()))
@@ -118,7 +120,7 @@ def test_neighbour_shift_of_unflagged_pairs_below_0p1px():
 def test_crowded_frame_most_multi_star_detections_flagged():
     """3000 stars on 256 x 256 (sigma 0.85, ROI 3, 1e3-3e4 e-): detections with two or more true stars in the ROI.
 
-    Measured: 63% of them carry BLENDED (before: none); the others mostly
+    Measured: 63% of them carry BLENDED or PSF_MISMATCH (before: none); the others mostly
     hold a fainter second star about 1 px away (median flux ratio 0.22) at
     an SNR near 19, where one star and two are hard to tell apart. Asserted
     >= 45%.
@@ -134,7 +136,7 @@ def test_crowded_frame_most_multi_star_detections_flagged():
     # two or more true stars inside the 3 x 3 ROI
     near = cKDTree(np.stack([x, y], 1)).query_ball_point(np.stack([cx, cy], 1), r=1.5, p=np.inf)
     multi = np.array([len(n) >= 2 for n in near])
-    frac = float(np.mean((_flags(t)[multi] & BLENDED) != 0))
+    frac = float(np.mean((_flags(t)[multi] & SUSPECT) != 0))
     assert multi.sum() > 200
     assert frac >= 0.45, frac
 
@@ -154,7 +156,7 @@ def test_isolated_bright_stars_are_not_flagged():
         real = d < 1.0
         assert real.sum() >= 295
         fl = _flags(t)[real]
-        assert np.mean((fl & BLENDED) != 0) <= 0.01, (est, roi)
+        assert np.mean((fl & SUSPECT) != 0) <= 0.01, (est, roi)
         assert not np.any(fl & LOW_SNR)
 
 
@@ -208,7 +210,7 @@ def _unflagged_shifts(pair, single, ax, ay, bx, by, runs):
         dp, ip = cKDTree(tp.xy()).query(a)
         ds, is_ = cKDTree(ts.xy()).query(a)
         own = (dp < 2.0) & (dp <= np.hypot(*(tp.xy()[ip] - np.stack([bx, by], 1)).T)) & (ds < 1.0)
-        clean = own & ((_flags(tp)[ip] & BLENDED) == 0)
+        clean = own & ((_flags(tp)[ip] & SUSPECT) == 0)
         out.append(np.hypot(*(tp.xy()[ip[clean]] - ts.xy()[is_[clean]]).T))
     return out
 
@@ -249,7 +251,7 @@ def test_faint_isolated_stars_rarely_flagged(sigma_psf):
         d, _ = cKDTree(np.stack([x, y], 1)).query(t.xy())
         real = d < 1.0
         assert real.sum() >= 590
-        assert np.mean((_flags(t)[real] & BLENDED) != 0) <= 0.02, (est, roi)
+        assert np.mean((_flags(t)[real] & SUSPECT) != 0) <= 0.02, (est, roi)
 
 
 def test_isolated_bright_stars_without_sigma_are_not_flagged():
@@ -265,4 +267,4 @@ def test_isolated_bright_stars_without_sigma_are_not_flagged():
         d, _ = cKDTree(np.stack([x, y], 1)).query(t.xy())
         real = d < 1.0
         assert real.sum() >= 295
-        assert np.mean((_flags(t)[real] & BLENDED) != 0) <= 0.01, roi
+        assert np.mean((_flags(t)[real] & SUSPECT) != 0) <= 0.01, roi
