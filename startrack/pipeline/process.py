@@ -66,6 +66,7 @@ def process_frame(
     background_options=None,
     elliptical_psf: bool = False,
     min_snr: float = 3.5,
+    psf_check: bool = True,
 ) -> Table:
     """Find, centroid and measure every star of a frame.
 
@@ -146,6 +147,10 @@ def process_frame(
         (Eq. 29) is below this carry LOW_SNR (default 3.5; 0: none). Most
         noise peaks that pass the threshold have an SNR of 1 to 3
         (``docs/blending.md``).
+    psf_check : bool
+        Fit a single PSF to every ROI and flag PSF_MISMATCH where it does not
+        fit, the sign of an unresolved close pair (default True; about 2-4 ms
+        per frame of 100-200 stars). False skips it.
 
     Returns
     -------
@@ -209,6 +214,7 @@ def process_frame(
         saturation=saturation, estimator_settings=estimator_settings, search_radius=search_radius,
         edge_margin=edge_margin, match_radius=match_radius, hot_fraction=hot_fraction,
         background_options=background_options, elliptical_psf=elliptical_psf, min_snr=min_snr,
+        psf_check=psf_check,
     )
     return run_pipeline(frame, settings, predicted=predicted, truth=truth, mask=mask)
 

@@ -124,6 +124,10 @@ class PipelineSettings:
         (paper Eq. 29) is below this carry LOW_SNR (default 3.5; 0 flags
         none). Most noise peaks that pass the detection threshold have an
         SNR of 1 to 2.
+    psf_check : bool
+        Fit a single PSF to every ROI and flag PSF_MISMATCH where it does not
+        fit (an unresolved close pair; default True). It costs about 2-4 ms
+        per frame of 100-200 stars; False skips it (``docs/blending.md``).
 
     Raises
     ------
@@ -152,6 +156,7 @@ class PipelineSettings:
     background_options: dict | None = None
     elliptical_psf: bool = False
     min_snr: float = 3.5
+    psf_check: bool = True
 
     def __post_init__(self):
         _choice("mode", self.mode, MODES)
@@ -199,6 +204,9 @@ class PipelineSettings:
         check_positive("match_radius", _number("match_radius", self.match_radius, "a number > 0 (px)"))
         min_snr = _number("min_snr", self.min_snr, "a number >= 0 (3 x 3 SNR)")
         self._set("min_snr", float(check_nonnegative("min_snr", min_snr)))
+        if not isinstance(self.psf_check, (bool, np.bool_)):
+            raise ParameterError(f"`psf_check` must be True or False, got {self.psf_check!r}")
+        self._set("psf_check", bool(self.psf_check))
         hot = _number("hot_fraction", self.hot_fraction, "a number in [0, 1]")
         if not 0.0 <= hot <= 1.0:
             raise ParameterError(f"`hot_fraction` must be a number in [0, 1], got {self.hot_fraction!r}")

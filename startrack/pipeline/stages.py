@@ -368,6 +368,8 @@ def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     flags = flags | hot_pixel_flags(rois_k, settings.hot_fraction)
     if settings.mode == "acquisition":
         flags = flags | _second_source_flags(found, settings, sigma_psf)
+    if not settings.psf_check:
+        return RoiBatch(rois_e, roi_mask, kept, flags)
     k_fit = max(roi, FIT_WINDOW)
     win, usable = (rois_e, kept) if k_fit == roi else _window_e(found, settings, k_fit)
     # the model error is calibrated on stars with no other centre nearby (twice the blend reach)

@@ -268,3 +268,25 @@ def test_isolated_bright_stars_without_sigma_are_not_flagged():
         real = d < 1.0
         assert real.sum() >= 295
         assert np.mean((_flags(t)[real] & SUSPECT) != 0) <= 0.01, roi
+
+
+def test_psf_check_off_skips_only_the_single_psf_test():
+    """psf_check=False: no PSF_MISMATCH, the resolved-source tests (BLENDED) still run; a bad value is refused."""
+    from startrack.detector import Detector
+    from startrack.errors import ParameterError
+    from startrack.psf import PixelGaussian
+    from startrack.rendering import render
+    from startrack.table import Table
+
+    det = Detector((64, 96), read_noise_e=10.0, offset_adu=100.0)
+    stars = Table({"x": [20.0, 21.0, 60.0, 63.0], "y": [30.0, 30.3, 30.0, 30.0], "flux_e": [2e4, 2e4, 2e4, 2e4]})
+    frame, _ = render(stars, PixelGaussian(0.85), det, rng=3)
+    on = process_frame(frame, estimator="cog", roi=3, sigma_psf=0.85)
+    off = process_frame(frame, estimator="cog", roi=3, sigma_psf=0.85, psf_check=False)
+    f_on, f_off = _flags(on), _flags(off)
+    assert np.any(f_on & int(Flag.PSF_MISMATCH))          # the unresolved 1 px pair
+    assert not np.any(f_off & int(Flag.PSF_MISMATCH))
+    assert np.any(f_off & int(Flag.BLENDED))              # the 3 px pair is resolved: BLENDED either way
+    np.testing.assert_array_equal(np.asarray(on["x"]), np.asarray(off["x"]))
+    with pytest.raises(ParameterError, match="`psf_check`"):
+        process_frame(frame, psf_check="yes")
