@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 __all__ = [
-    'check_positive', 'check_nonnegative', 'check_finite', 'check_odd_roi', 'check_choice', 'check_frame_shape',
-    'check_points',
+    'as_real', 'check_positive', 'check_nonnegative', 'check_finite', 'check_odd_roi', 'check_choice',
+    'check_frame_shape', 'check_points', 'check_sigma_psf', 'check_count',
 ]
 
 import numpy as np
@@ -21,7 +21,7 @@ def _fmt(value):
     return repr(value)
 
 
-def _numbers(name: str, value) -> np.ndarray:
+def as_real(name: str, value, *, copy: bool = False) -> np.ndarray:
     """`value` as a float array; ParameterError naming `name` for strings, None, objects, complex or ragged input."""
     try:
         arr = np.asarray(value)
@@ -34,12 +34,12 @@ def _numbers(name: str, value) -> np.ndarray:
             f"`{name}` must be a number or numbers, got {text if len(text) <= 60 else text[:57] + '...'} "
             f"({type(value).__name__})"
         )
-    return arr.astype(float, copy=False)
+    return arr.astype(float, copy=copy)
 
 
 def check_positive(name: str, value, *, allow_inf: bool = False):
     """Raise ParameterError unless every element of `value` is finite and > 0."""
-    arr = _numbers(name, value)
+    arr = as_real(name, value)
     ok = arr > 0
     if not allow_inf:
         ok &= np.isfinite(arr)
@@ -51,7 +51,7 @@ def check_positive(name: str, value, *, allow_inf: bool = False):
 
 def check_nonnegative(name: str, value):
     """Raise ParameterError unless every element of `value` is finite and >= 0."""
-    arr = _numbers(name, value)
+    arr = as_real(name, value)
     ok = np.isfinite(arr) & (arr >= 0)
     if not np.all(ok):
         bad = arr[~ok] if arr.ndim else arr
@@ -61,7 +61,7 @@ def check_nonnegative(name: str, value):
 
 def check_finite(name: str, value):
     """Raise ParameterError unless every element of `value` is finite (no NaN or inf)."""
-    arr = _numbers(name, value)
+    arr = as_real(name, value)
     ok = np.isfinite(arr)
     if not np.all(ok):
         bad = arr[~ok] if arr.ndim else arr

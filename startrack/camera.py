@@ -38,7 +38,7 @@ import math
 import cv2
 import numpy as np
 
-from startrack._validate import check_choice, check_finite, check_frame_shape, check_points, check_positive
+from startrack._validate import as_real, check_choice, check_finite, check_frame_shape, check_points, check_positive
 from startrack.errors import ParameterError, ShapeError
 from startrack.sky.catalog import angular_separation, radec_to_vectors, vectors_to_radec
 from startrack.sky.rotations import as_attitude_matrix
@@ -48,25 +48,9 @@ _REPLACEABLE = frozenset({"shape", "focal_length_px", "principal_point", "cx", "
                           "pixel_pitch_um"})
 
 
-def _real(name: str, value) -> np.ndarray:
-    """`value` as a float array; ParameterError naming `name` when it holds anything but real numbers."""
-    try:
-        arr = np.asarray(value)
-        ok = arr.dtype.kind in "biuf"
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        text = repr(value)
-        raise ParameterError(
-            f"`{name}` must be a number or numbers, got {text if len(text) <= 60 else text[:57] + '...'} "
-            f"({type(value).__name__})"
-        )
-    return arr.astype(float)
-
-
 def _real_pair(name: str, value) -> tuple:
     """Two floats from a pair; ParameterError naming `name` otherwise (finiteness is checked by the caller)."""
-    arr = _real(name, value)
+    arr = as_real(name, value, copy=True)
     if arr.shape != (2,):
         raise ParameterError(f"`{name}` must be a pair of numbers, got {value!r}")
     return float(arr[0]), float(arr[1])
@@ -76,7 +60,7 @@ def _focal_pair(value):
     """(fx, fy) of a focal length in pixels given as a number or a pair (not yet checked to be > 0)."""
     if isinstance(value, (int, float, np.integer, np.floating)):
         return float(value), float(value)
-    f = np.atleast_1d(_real("focal_length_px", value))
+    f = np.atleast_1d(as_real("focal_length_px", value, copy=True))
     if f.shape not in ((1,), (2,)):
         raise ShapeError(f"`focal_length_px` must be a number or (fx, fy), got {value!r}")
     return (float(f[0]), float(f[0])) if f.size == 1 else (float(f[0]), float(f[1]))
@@ -86,7 +70,7 @@ def _dist_coeffs(value):
     """OpenCV distortion coefficients as a read-only float array, or None when absent or all zero."""
     if value is None:
         return None
-    d = _real("dist_coeffs", value).ravel()
+    d = as_real("dist_coeffs", value, copy=True).ravel()
     if d.size not in (4, 5, 8, 12, 14):
         raise ShapeError(f"`dist_coeffs` must have 4, 5, 8, 12 or 14 elements (OpenCV), got {d.size}")
     check_finite("dist_coeffs", d)
@@ -108,7 +92,7 @@ def _finite_float(name: str, value) -> float:
     if isinstance(value, (float, int, np.floating, np.integer)):
         x = float(value)
     else:
-        arr = _real(name, value)
+        arr = as_real(name, value, copy=True)
         if arr.ndim != 0:
             raise ParameterError(f"`{name}` must be a single number, got {value!r}")
         x = float(arr)
@@ -181,7 +165,7 @@ class Camera:
         if pitch is not None:
             check_positive("pixel_pitch_um", pitch)
         if camera_matrix is not None:
-            K = _real("camera_matrix", camera_matrix)
+            K = as_real("camera_matrix", camera_matrix, copy=True)
             if K.shape != (3, 3):
                 raise ShapeError(f"`camera_matrix` must be 3x3, got shape {K.shape}")
             check_finite("camera_matrix", K)
