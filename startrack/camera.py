@@ -258,6 +258,7 @@ class Camera:
         new = object.__new__(Camera)
         f = new.__dict__
         f.update(self.__dict__)
+        f.pop("_half_diagonal", None)  # cached by half_diagonal(); recomputed for the changed camera
         for key, value in changes.items():
             if key == "focal_length_px":
                 fx, fy = _focal_pair(value)
@@ -366,11 +367,41 @@ class Camera:
         return float(np.degrees(np.arctan((hi - c) / f) - np.arctan((lo - c) / f)))
 
     def half_diagonal(self) -> float:
-        """Largest angle between the optical axis and a frame corner (outer pixel edges, with distortion), radians."""
+        """Largest angle between the optical axis and a frame corner (outer pixel edges, with distortion), radians.
+
+        Computed once per camera (a camera never changes) and cached.
+        """
+        hd = self.__dict__.get("_half_diagonal")
+        if hd is not None:
+            return hd
+        if self._radial:
+            hd = self._half_diagonal_radial()
+        if hd is None:
+            h, w = self.shape
+            corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+            v = self.pixels_to_vectors(corners)
+            hd = float(np.max(np.arccos(np.clip(v[:, 2], -1, 1))))
+        self.__dict__["_half_diagonal"] = hd
+        return hd
+
+    def _half_diagonal_radial(self):
+        """:meth:`half_diagonal` without distortion or with k1 alone, in scalar arithmetic (the same Newton
+        iteration as :meth:`_undistort`); None where it does not converge (then the general path decides)."""
         h, w = self.shape
-        corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
-        v = self.pixels_to_vectors(corners)
-        return float(np.max(np.arccos(np.clip(v[:, 2], -1, 1))))
+        k1 = self._k1
+        best = 0.0
+        for x in (-0.5, w - 0.5):
+            for y in (-0.5, h - 0.5):
+                rd = math.hypot((x - self.cx) / self.fx, (y - self.cy) / self.fy)
+                ru = rd
+                if k1 != 0.0:
+                    for _ in range(8):
+                        g = ru * (1.0 + k1 * ru * ru) - rd
+                        ru = ru - g / (1.0 + 3.0 * k1 * ru * ru)
+                    if not abs(g) <= 1e-10 * (1.0 + rd):
+                        return None
+                best = max(best, math.atan(ru))
+        return best
 
     def plate_scale_arcsec(self) -> float:
         """Angular size of one pixel at the principal point, arcsec / px (206264.8 / fx)."""

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 __all__ = ["identify"]
 
+import functools
 import itertools
 import logging
 import time
@@ -91,6 +92,17 @@ _EDGE_INDEX = {tuple(e): i for i, e in enumerate(EDGES.tolist())}
 #: for each assignment p of catalogue stars to detected stars 0..3, the catalogue edge of each detected edge
 _PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((p[i], p[j])))] for i, j in EDGES] for p in _PERMS])
 _COMBOS: dict = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _trial_camera(fov_deg: float, shape: tuple) -> Camera:
+    """The pinhole camera of a trial field of view (degrees) on a frame of `shape` (a Camera never changes: shared)."""
+    return Camera.from_fov(fov_deg, shape)
+
+
+def _member(a, b) -> np.ndarray:
+    """``np.isin(a, b)`` for a short 1-d `b` (a pattern's four rows), by one broadcast comparison."""
+    return (np.asarray(a)[:, None] == np.asarray(b)[None, :]).any(axis=1)
 
 
 def _combo_groups(n, n_extra=0):
@@ -363,7 +375,7 @@ class _Search:
                 v = cam.pixels_to_vectors(self.det_xy)
                 uv = v[:, :2] / v[:, 2:]
             else:
-                cam = Camera.from_fov(fov, self.shape)
+                cam = _trial_camera(float(fov), tuple(self.shape))
                 uv = (self.det_xy - [cam.cx, cam.cy]) / cam.focal_length_px
                 v = np.concatenate([uv, np.ones((len(uv), 1))], axis=1)
                 v /= np.linalg.norm(v, axis=1, keepdims=True)
@@ -508,7 +520,7 @@ class _Search:
         if radius < self.radius:
             pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
             k = len(pi)
-        n_fixed = int(np.count_nonzero(np.isin(rows[pi], fixed_rows)))
+        n_fixed = int(np.count_nonzero(_member(rows[pi], fixed_rows)))
         pf = false_match_probability(k, len(rows), len(det_xy), self.area, radius, n_fixed=n_fixed,
                                      n_trials=n_trials)
         why = ""
@@ -555,6 +567,6 @@ class _Search:
     def _local_p(self, rows, pred, pi, dj, fixed_rows, n_trials, radius):
         matched = np.full(len(rows), -1, dtype=np.int64)
         matched[pi] = dj
-        fixed = np.isin(rows, fixed_rows) & (matched >= 0)
+        fixed = _member(rows, fixed_rows) & (matched >= 0)
         return local_false_match_probability(pred, self.det_xy, radius, self.local_r, matched_det=matched,
                                              fixed=fixed, area_px=self.area, n_trials=n_trials, det_tree=self.tree)

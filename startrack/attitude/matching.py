@@ -29,6 +29,9 @@ from startrack.attitude.reference import ReferenceStars
 from startrack.camera import Camera
 from startrack.errors import ShapeError
 
+#: predicted x detected pairs up to which :func:`match_stars` computes all distances instead of querying a tree
+_BRUTE_FORCE_PAIRS = 20000
+
 
 def predict_stars(stars: ReferenceStars, R, camera: Camera, margin: float = 0.0):
     """Catalogue stars that land on the frame under attitude `R` through `camera`.
@@ -85,9 +88,17 @@ def match_stars(pred_xy, det_xy, radius_px: float, *, det_tree=None):
     e = np.zeros(0, dtype=np.int64)
     if len(pred_xy) == 0 or len(det_xy) == 0:
         return e, e, np.zeros(0)
-    tree = cKDTree(det_xy) if det_tree is None else det_tree
-    d, j = tree.query(pred_xy, k=1, distance_upper_bound=radius_px)
-    ok = np.isfinite(d)
+    det_xy = np.asarray(det_xy, dtype=float)
+    if len(pred_xy) * len(det_xy) <= _BRUTE_FORCE_PAIRS and np.isfinite(pred_xy).all() and np.isfinite(det_xy).all():
+        # few pairs: all distances at once are cheaper than the tree's per-query overhead
+        d2 = (pred_xy[:, 0, None] - det_xy[None, :, 0]) ** 2 + (pred_xy[:, 1, None] - det_xy[None, :, 1]) ** 2
+        j = np.argmin(d2, axis=1)
+        d = np.sqrt(d2[np.arange(len(j)), j])
+        ok = d < radius_px
+    else:
+        tree = cKDTree(det_xy) if det_tree is None else det_tree
+        d, j = tree.query(pred_xy, k=1, distance_upper_bound=radius_px)
+        ok = np.isfinite(d)
     pi, dj, dd = np.flatnonzero(ok), j[ok].astype(np.int64), d[ok]
     order = np.argsort(dd, kind="stable")
     pi, dj, dd = pi[order], dj[order], dd[order]

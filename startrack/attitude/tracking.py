@@ -164,12 +164,21 @@ def track(xy, shape, attitude, *, fov_deg=None, focal_length_px=None, k1=None, p
     tree = cKDTree(det_xy)
     radius = float(match_radius_px)
     fit = None
+    last = None  # the pairs of the last fit
     for _ in range(max(int(iterations), 1)):
         rows, pred = predict_stars(stars, R, lens)
         pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
         if len(pi) < 3:
             return not_solved(f"only {len(pi)} catalogue stars matched within {radius:.3g} px "
                                f"({len(rows)} predicted on the frame)", **base, n_predicted=len(rows))
+        order = np.argsort(dj)
+        if last is not None and np.array_equal(dj[order], last[0]) and np.array_equal(rows[pi[order]], last[1]):
+            # the same pairs matched again: a fit of them from its own solution would return it. Keep that fit,
+            # with this match's radius, predicted stars and order (the statistics are those of this match)
+            at = last[2][np.searchsorted(last[0], dj)]
+            fit = (rows, pi, dj, fit[3][at], fit[4][at], radius)
+            break
+        last = (dj[order], rows[pi[order]], order)  # matched detections (sorted), their catalogue rows, the sort
         n = len(pi)
         ff = fit_focal and n >= min_focal
         fd = (n >= min_distortion) if fit_distortion is None else (bool(fit_distortion) and n >= min_distortion)
