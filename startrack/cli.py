@@ -25,6 +25,7 @@ import traceback
 
 from startrack._version import __version__
 from startrack.commands import calibrate, database, demo, process, render, solve, study, theory
+from startrack.commands.options import OneLineParser
 from startrack.errors import StartrackError
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_ERROR", "EXIT_INPUT", "EXIT_INTERRUPT", "EXIT_PIPE"]
@@ -44,7 +45,7 @@ COMMANDS = (demo, process, render, solve, calibrate, database, study, theory)
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``startrack`` parser with every command of :data:`COMMANDS`."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="startrack",
         description="Star-tracker image processing: render, acquire, centroid, angles and attitude.",
     )

@@ -30,6 +30,7 @@ from startrack.commands.options import (
     add_roi,
     add_seed,
     add_subcommands,
+    count,
     show_progress,
 )
 from startrack.commands.paths import check_distinct_inputs, check_input, check_outputs, read_table_input
@@ -91,9 +92,9 @@ def register(subparsers) -> None:
     add_estimator(m, default="cog", help="registered estimator (default cog)")
     SIGMA_PSF.add(m, required=True, help="Gaussian PSF radius in px")
     add_roi(m, default=3, help="ROI size (odd, default 3)")
-    m.add_argument("--nodes", type=int, default=2001, help="table nodes over [-K/2, K/2] (default 2001)")
+    m.add_argument("--nodes", type=count, default=2001, help="table nodes over [-K/2, K/2] (default 2001)")
     m.add_argument("--flux-e", type=float, default=1.0, help="star flux in e- (matters for thresholded estimators)")
-    m.add_argument("--y-phases", type=int, default=1,
+    m.add_argument("--y-phases", type=count, default=1,
                    help="average over this many y0 phases (non-separable estimators)")
     m.add_argument("--half-range", type=float, default=None, help="table over [-H, H] px (default K/2)")
     m.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="estimator settings, e.g. threshold=30")
@@ -103,14 +104,14 @@ def register(subparsers) -> None:
     me = sub.add_parser("measured", help="LUT from frames with truth tables")
     _add_frame_options(me)
     me.add_argument("--truth", nargs="+", required=True, metavar="CSV", help="one truth CSV per frame (x, y columns)")
-    me.add_argument("--bins", type=int, default=50, help="bins of true offset over [-1/2, 1/2] (default 50)")
+    me.add_argument("--bins", type=count, default=50, help="bins of true offset over [-1/2, 1/2] (default 50)")
     me.add_argument("--smoothing", default="spline", help="'spline' (default), 'none' or a spline lambda")
     _add_out(me)
     me.set_defaults(func=_cmd_measured)
 
     b = sub.add_parser("blind", help="LUT from star frames without truth (uniform sub-pixel phases)")
     _add_frame_options(b)
-    b.add_argument("--nodes", type=int, default=None, help="table nodes (default: one per 20 samples, 11-101)")
+    b.add_argument("--nodes", type=count, default=None, help="table nodes (default: one per 20 samples, 11-101)")
     b.add_argument("--asymmetric", action="store_true", help="do not assume a PSF symmetric in x -> -x")
     b.add_argument("--min-snr", type=float, default=None, help="use only stars with SNR (Eq. 29) >= this")
     add_seed(b, default=0, help="seed of the bootstrap (default 0)")

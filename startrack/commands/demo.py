@@ -23,6 +23,7 @@ from startrack.commands.options import (
     add_out,
     add_read_noise,
     add_seed,
+    count,
 )
 from startrack.commands.paths import check_out_dir
 from startrack.demo import run_demo
@@ -46,9 +47,9 @@ def register(subparsers) -> None:
         "and time per frame. Writes overlay.png, error_vs_flux.png, star tables and summary.json into --out.",
     )
     add_out(p, default="startrack_demo", help="output folder (default ./startrack_demo)")
-    p.add_argument("--size", type=int, nargs="+", default=[1024], metavar="N",
+    p.add_argument("--size", type=count, nargs="+", default=[1024], metavar="N",
                    help="frame size: N (square) or W H (default 1024)")
-    p.add_argument("--stars", type=int, default=100, metavar="N", help="number of stars (default 100)")
+    p.add_argument("--stars", type=count, default=100, metavar="N", help="number of stars (default 100)")
     SIGMA_PSF.add(p, default=0.6, help="PSF radius, px (default 0.6)")
     add_read_noise(p, default=10.0, help="read noise, e- (default 10)")
     p.add_argument("--offset", type=float, default=None, metavar="ADU",
@@ -58,7 +59,7 @@ def register(subparsers) -> None:
                    help="star flux range, e- (log-uniform; default 1e3 1e5)")
     add_fov(p, default=10.0, help="horizontal field of view (default 10)")
     add_seed(p, default=1)
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per estimator; the median is shown (default 3)")
+    p.add_argument("--repeats", type=count, default=3, help="timed runs per estimator; the median is shown (default 3)")
     p.add_argument("--no-files", action="store_true", help="do not write figures and tables")
     add_json_flag(p)
     p.set_defaults(func=_cmd_demo)

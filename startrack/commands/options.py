@@ -11,6 +11,8 @@ so that bad values are reported as :class:`~startrack.errors.ParameterError`
 from __future__ import annotations
 
 __all__ = [
+    "count",
+    "OneLineParser",
     "SigmaPsfOption",
     "parse_sigma_psf",
     "add_subcommands",
@@ -32,6 +34,7 @@ __all__ = [
     "Status",
 ]
 
+import argparse
 import json
 import re
 import shutil
@@ -84,6 +87,32 @@ def parse_sigma_psf(value, *, auto: bool = False, pair: bool = False, none: bool
     what = "a number of pixels" + (", a pair SX,SY" if pair else "")
     what += " or 'auto'" if auto else ""
     raise ParameterError(f"`--sigma-psf` must be {what}, got {value!r}")
+
+
+def count(text: str) -> int:
+    """An argparse type for whole numbers that also takes the e-notation of one (``1e6``, ``2.5e3``).
+
+    The size it names is checked by the library (which refuses sizes it cannot
+    hold, saying how much memory they would take), not here.
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        try:
+            f = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if not f.is_integer():
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        value = int(f)
+    return value
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``PROG: error: ...``) and exit 2, without the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
 @dataclass(frozen=True)
@@ -139,7 +168,7 @@ def add_estimator(parser, *, default=None, repeatable: bool = False, help: str |
 
 def add_roi(parser, *, default: int = 3, help: str | None = None):
     """``--roi K``: the ROI side, px (odd; checked by the library)."""
-    parser.add_argument("--roi", type=int, default=default, metavar="K",
+    parser.add_argument("--roi", type=count, default=default, metavar="K",
                         help=help or f"ROI size, odd (default {default})")
 
 
@@ -151,7 +180,7 @@ def add_read_noise(parser, *, default=None, metavar: str = "E", help: str | None
 
 def add_seed(parser, *, default: int = 0, metavar: str | None = None, help: str | None = None):
     """``--seed K``: the random seed."""
-    parser.add_argument("--seed", type=int, default=default, metavar=metavar,
+    parser.add_argument("--seed", type=count, default=default, metavar=metavar,
                         help=help or f"random seed (default {default})")
 
 

@@ -23,6 +23,7 @@ from startrack.commands.options import (
     add_read_noise,
     add_roi,
     camera_from_args,
+    count,
     write_json,
     write_output,
 )
@@ -76,7 +77,7 @@ def register(subparsers) -> None:
     add_json_file(out, help="write a JSON object (stars, timings); '-' = stdout")
     out.add_argument("--csv", default=None, metavar="FILE", help="write the star table as CSV ('-' = stdout)")
     out.add_argument("--overlay", default=None, metavar="PNG", help="write a picture of the frame with detections")
-    out.add_argument("--max-rows", type=int, default=20, metavar="N", help="rows of the printed summary (default 20)")
+    out.add_argument("--max-rows", type=count, default=20, metavar="N", help="rows of the printed summary (default 20)")
     p.set_defaults(func=_cmd_process)
 
 

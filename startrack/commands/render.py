@@ -30,6 +30,7 @@ from startrack.commands.options import (
     add_read_noise,
     add_seed,
     camera_from_args,
+    count,
 )
 from startrack.commands.paths import check_outputs
 from startrack.detector import Detector, default_offset_adu
@@ -60,11 +61,11 @@ def register(subparsers) -> None:
         "degrees where the option says deg. Writes FRAME, FRAME-stem.truth.csv and FRAME-stem.json.",
     )
     add_out(p, required=True, metavar="FRAME", help="output frame (.png, .tif/.tiff, .fits)")
-    p.add_argument("--shape", type=int, nargs=2, default=[1024, 1024], metavar=("H", "W"),
+    p.add_argument("--shape", type=count, nargs=2, default=[1024, 1024], metavar=("H", "W"),
                    help="frame rows and columns (default 1024 1024)")
     add_seed(p, default=0, metavar="K")
     g = p.add_argument_group("random field")
-    g.add_argument("--stars", type=int, default=None, metavar="N", help="number of random stars (default 100)")
+    g.add_argument("--stars", type=count, default=None, metavar="N", help="number of random stars (default 100)")
     g.add_argument("--flux-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="log-uniform star flux range in e- (default 1e3 1e5)")
     g.add_argument("--margin", type=float, default=None, help="min distance of stars from the edge, px (default 5)")
@@ -86,7 +87,7 @@ def register(subparsers) -> None:
     q.add_argument("--wavelength-um", type=float, default=0.55, help="Airy: wavelength, um (default 0.55)")
     q.add_argument("--f-number", type=float, default=4.0, help="Airy: f-number (default 4)")
     add_pixel_pitch(q, help="pixel pitch, um (Airy default 5)")
-    q.add_argument("--stamp-size", type=int, default=None, help="odd stamp size, px (default: the PSF's)")
+    q.add_argument("--stamp-size", type=count, default=None, help="odd stamp size, px (default: the PSF's)")
     d = p.add_argument_group("detector")
     add_read_noise(d, default=10.0, metavar="R", help="read noise, e- RMS (default 10)")
     d.add_argument("--background", type=float, default=0.0, help="background, e-/pixel (default 0)")
@@ -97,7 +98,7 @@ def register(subparsers) -> None:
                    help="bias offset, ADU (default: the library's, startrack.detector.default_offset_adu: "
                         f"{default_offset_adu():g} ADU for 16 bits, gain 1 and 10 e-, more for more read noise, "
                         "so that the noise is not clipped at 0 ADU)")
-    d.add_argument("--bit-depth", type=int, default=16, help="ADC bits (default 16)")
+    d.add_argument("--bit-depth", type=count, default=16, help="ADC bits (default 16)")
     d.add_argument("--full-well", type=float, default=float("inf"), help="full well, e- (default inf)")
     d.add_argument("--qe", type=float, default=1.0, help="quantum efficiency (sky fields; default 1)")
     add_json_flag(p, help="print a JSON summary instead of text")

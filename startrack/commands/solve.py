@@ -47,6 +47,7 @@ from startrack.commands.options import (
     add_json_file,
     add_no_progress,
     add_roi,
+    count,
     show_progress,
     write_json,
 )
@@ -111,13 +112,13 @@ def register(subparsers) -> None:
     p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
                    help="observation epoch for proper motion (default: a date in the file name, else J2000)")
     p.add_argument("--mag-limit", type=float, default=6.5, metavar="V", help="faintest catalogue star (default 6.5)")
-    p.add_argument("--min-matches", type=int, default=6, metavar="N", help="fewest matched stars (default 6)")
+    p.add_argument("--min-matches", type=count, default=6, metavar="N", help="fewest matched stars (default 6)")
     p.add_argument("--false-alarm", type=float, default=1e-6, metavar="P",
                    help="largest accepted false-match probability (default 1e-6)")
     add_json_file(p)
     p.add_argument("--overlay", default=None, metavar="PNG",
                    help="write a picture of the frame with detections and matched catalogue stars")
-    p.add_argument("--max-rows", type=int, default=40, metavar="N", help="per-star rows printed (default 40)")
+    p.add_argument("--max-rows", type=count, default=40, metavar="N", help="per-star rows printed (default 40)")
     p.add_argument("--calibrate", action="store_true",
                    help="after solving the frames (at least 2, one camera), fit one focal length, k1 and principal "
                         "point to all of them, one attitude per frame, and print the calibration")

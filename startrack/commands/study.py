@@ -21,6 +21,7 @@ from startrack.commands.options import (
     add_out,
     add_seed,
     add_subcommands,
+    count,
     show_progress,
 )
 from startrack.commands.paths import check_out_dir
@@ -83,8 +84,8 @@ def register(subparsers) -> None:
     r.add_argument("--read-noise", default=None, help="pixel noise s_eta, e- (default 10)")
     add_estimator(r, repeatable=True,
                   help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value (default cog)")
-    r.add_argument("--trials", type=int, default=None, help="trials per cell (default 10000)")
-    r.add_argument("--block", type=int, default=None, help="trials per task (default 10000)")
+    r.add_argument("--trials", type=count, default=None, help="trials per cell (default 10000)")
+    r.add_argument("--block", type=count, default=None, help="trials per task (default 10000)")
     add_seed(r, default=None, help="random seed (default 0)")
     _common(r)
     r.set_defaults(func=_run)
@@ -92,7 +93,7 @@ def register(subparsers) -> None:
     q = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
     q.add_argument("target", choices=TARGETS)
     q.add_argument("--quick", action="store_true", help="small version (under a minute)")
-    q.add_argument("--trials", type=int, default=None, help="override the trial count per cell")
+    q.add_argument("--trials", type=count, default=None, help="override the trial count per cell")
     _common(q)
     q.set_defaults(func=_reproduce)
 
@@ -101,7 +102,7 @@ def _common(p):
     add_out(p, required=True, help="output folder (resumable)")
     p.add_argument("--scheduler", default="local", choices=["local", "dask"])
     p.add_argument("--address", default=None, help="address of an existing Dask scheduler")
-    p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default 2)")
+    p.add_argument("--workers", type=count, default=None, help="LocalCluster workers (default 2)")
     add_no_progress(p)
     add_json_flag(p, help="print a JSON summary")
 

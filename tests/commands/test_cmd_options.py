@@ -99,3 +99,35 @@ def test_every_command_is_registered(capsys):
     for cmd in ("calibrate", "study", "theory"):  # without a subcommand: the command's help, exit code 2
         assert main([cmd]) == 2
         assert "SUBCOMMAND" in capsys.readouterr().out
+
+
+def test_count_takes_whole_numbers_in_e_notation():
+    from startrack.commands.options import count
+
+    assert count("2001") == 2001 and count("1e9") == 10**9 and count("2.5e3") == 2500 and count("-3") == -3
+    for bad in ("2.5", "x", "", "1e-3", "nan"):
+        with pytest.raises(argparse.ArgumentTypeError, match="whole number"):
+            count(bad)
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["render", "--stars", "1e9", "--out", "x.png"], "star"),
+    (["study", "run", "--grid", "--trials", "1e12", "--out", "st"], "task"),
+    (["calibrate", "model", "--sigma-psf", "0.6", "--nodes", "1e9", "--out", "m"], "n_nodes"),
+])
+def test_huge_counts_reach_the_memory_guard(argv, what, tmp_path, monkeypatch, capsys):
+    """Sizes in e-notation are parsed and then refused by the library's memory guard: one line, exit 2, no file."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "would need about" in err and "the limit is" in err and what in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_parser_errors_are_one_line(capsys):
+    for argv in (["render", "--stars", "2.5", "--out", "x.png"], ["process"], ["bogus"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and ": error: " in err and "--help" in err, err
