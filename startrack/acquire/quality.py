@@ -81,16 +81,11 @@ def hot_pixel_flags(rois_e, fraction: float = 0.05):
 
 
 def blend_flags(x, y, size: int):
-    """BLENDED for centres with another centre inside their ``size x size`` ROI (Chebyshev <= k // 2)."""
-    x = np.asarray(x)
-    y = np.asarray(y)
-    out = np.zeros(len(x), dtype=np.int64)
-    if len(x) < 2 or size < 3:
-        return out
-    pairs = cKDTree(np.stack([x, y], axis=1)).query_pairs(size // 2, p=np.inf, output_type="ndarray")
-    if len(pairs):
-        out[np.unique(pairs.ravel())] = int(Flag.BLENDED)
-    return out
+    """BLENDED for centres with another centre inside their ``size x size`` ROI (Chebyshev <= k // 2).
+
+    The ROI-sized case of :func:`neighbour_flags`.
+    """
+    return neighbour_flags(x, y, size // 2 if size >= 3 else 0)
 
 
 # -- blends: a second source in or near the ROI ---------------------------------------------------

@@ -4,24 +4,11 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
+from tables_util import NUMERIC, assert_tables_equal
 
 from startrack.cli import main
 from startrack.study import load_config_toml, run_study
 from startrack.table import Table
-
-NUMERIC = ["n_trials", "n_failed", "rms_x", "rms_x_se", "sigma_n", "sigma_n_se", "bias_x", "frac_offset_1",
-           "frac_offset_2", "frac_offset_gt2", "theory_error", "crlb"]
-
-
-def assert_tables_equal(a: Table, b: Table):
-    assert a.colnames == b.colnames
-    for c in a.colnames:
-        if a[c].dtype.kind in "fc":
-            np.testing.assert_array_equal(a[c], b[c], err_msg=c)
-        else:
-            assert list(a[c]) == list(b[c]), c
-
 
 TOML = """
 scenario = "tracking"

@@ -1,7 +1,6 @@
 """Shared helpers of the LUT tests: ROI-level acquisition offsets, the model LUT for sigma_psf 0.6, 3x3.
 
-Each test module wraps the shared data in its own fixtures (a conftest.py here would shadow tests/conftest.py
-for the tests that import helpers from it).
+tests/lut/conftest.py wraps them in module-scoped fixtures.
 """
 
 from __future__ import annotations

@@ -7,23 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lut_util import PSF06, acq06_offsets, acquisition_offsets, model06_lut, rms
+from lut_util import PSF06, acquisition_offsets, rms
 
 from startrack.errors import CalibrationError, ParameterError
 from startrack.lut import blind_lut, blind_lut_rms_theory, blind_stars_needed, measured_lut, model_lut
 from startrack.lut.blind import bridge_msq_quantile
 from startrack.psf import Airy, PixelGaussian
-
-
-@pytest.fixture(scope="module")
-def acq06():
-    # read-only arrays: a test that changes them works on a copy
-    return acq06_offsets()
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 def test_blind_lut_reproduces_model_roi_level(model06, acq06):

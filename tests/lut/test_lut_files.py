@@ -7,17 +7,11 @@ import os
 
 import numpy as np
 import pytest
-from lut_util import model06_lut
 
 from startrack.errors import CalibrationError
 from startrack.lut import LUT_FORMAT_VERSION, Lut, load_lut, model_lut
 from startrack.lut.files import save_pair
 from startrack.psf import PixelGaussian
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 def test_save_load_roundtrip(tmp_path, model06):

@@ -4,21 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lut_util import PSF06, acq06_offsets, model06_lut, rms
+from lut_util import PSF06, rms
 
 from startrack.errors import CalibrationError, ParameterError
 from startrack.lut import isotonic_increasing, measured_lut
-
-
-@pytest.fixture(scope="module")
-def acq06():
-    # read-only arrays: a test that changes them works on a copy
-    return acq06_offsets()
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 def test_isotonic_matches_scipy():

@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lut_util import PSF06, model06_lut
+from lut_util import PSF06
 
 from startrack import theory
 from startrack.centroid import cog, get_centroider
 from startrack.errors import CalibrationError, ParameterError
 from startrack.lut import model_lut
 from startrack.psf import PixelGaussian
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 @pytest.mark.parametrize("sigma", [0.45, 0.6, 0.85, 1.5])

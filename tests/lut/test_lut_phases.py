@@ -3,21 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-from lut_util import acq06_offsets, model06_lut
 
 from startrack.lut import phase_histogram, uniformity_chi2
-
-
-@pytest.fixture(scope="module")
-def acq06():
-    # read-only arrays: a test that changes them works on a copy
-    return acq06_offsets()
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 def test_uniformity_chi2(model06, acq06):

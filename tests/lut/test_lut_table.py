@@ -6,7 +6,6 @@ import pickle
 
 import numpy as np
 import pytest
-from lut_util import model06_lut
 
 from startrack.centroid import get_centroider
 from startrack.errors import CalibrationError, ParameterError
@@ -14,11 +13,6 @@ from startrack.flags import Flag
 from startrack.lut import Lut, model_lut
 from startrack.lut.table import PiecewiseLinear
 from startrack.psf import PixelGaussian
-
-
-@pytest.fixture(scope="module")
-def model06():
-    return model06_lut()
 
 
 def test_lut_validation():

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
+from tables_util import NUMERIC, assert_tables_equal  # noqa: F401  (re-exported for the study tests)
 
 from startrack.study import StudyConfig
-from startrack.table import Table
-
-NUMERIC = ["n_trials", "n_failed", "rms_x", "rms_x_se", "sigma_n", "sigma_n_se", "bias_x", "frac_offset_1",
-           "frac_offset_2", "frac_offset_gt2", "theory_error", "crlb"]
 
 
 def small_cfg(**kw):
@@ -16,12 +12,3 @@ def small_cfg(**kw):
              estimators=["cog", "cog_lut"], n_trials=1200, block_size=400, seed=3)
     d.update(kw)
     return StudyConfig(**d)
-
-
-def assert_tables_equal(a: Table, b: Table):
-    assert a.colnames == b.colnames
-    for c in a.colnames:
-        if a[c].dtype.kind in "fc":
-            np.testing.assert_array_equal(a[c], b[c], err_msg=c)
-        else:
-            assert list(a[c]) == list(b[c]), c
