@@ -54,6 +54,12 @@ class Flag(enum.IntFlag):
     #: and elongation of an unresolved close pair; also set by a PSF unlike the model (on real optics, most
     #: often far off axis), so it is a warning, not a reason to drop the star
     PSF_MISMATCH = 1 << 15
+    #: the star's streak leaves the frame or is cut by its ROI (its length is not shortened)
+    STREAK_CUT = 1 << 16
+    #: the star touches a known defect pixel (hot, dead or low-response pixel or column, masked map)
+    DEFECT = 1 << 17
+    #: the star touches a cosmic-ray hit that was rejected
+    COSMIC_RAY = 1 << 18
 
 
 #: bits that make a centroid unusable (its x, y are NaN)

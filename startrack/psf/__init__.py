@@ -10,6 +10,7 @@ Airy                             diffraction pattern of a circular aperture, pix
 ImagePSF                         an oversampled PSF image, pixel-integrated and interpolated      ``image``
 psf_from_dict                    a PSF rebuilt from its describe() dict                           ``serialise``
 fit_star                         centre and widths sigma_x, sigma_y of one star stamp             ``width``
+smear_nodes                      time-quadrature nodes and weights of a streaked (moving) spot    ``smear``
 ===============================  ===============================================================  =============
 """
 
@@ -25,6 +26,7 @@ from startrack.psf.gaussian import (
 )
 from startrack.psf.image import ImagePSF
 from startrack.psf.serialise import psf_from_dict
+from startrack.psf.smear import smear_nodes
 from startrack.psf.width import fit_star
 
 __all__ = [
@@ -37,4 +39,5 @@ __all__ = [
     "gaussian_profiles",
     "fit_star",
     "psf_from_dict",
+    "smear_nodes",
 ]
