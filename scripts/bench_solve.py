@@ -15,6 +15,8 @@ fov3      the field-of-view estimate 3 % off (sign random per case)
 fov10     the estimate 10 % off
 unknown   no field-of-view estimate (skipped for a solver that needs one)
 random    30 uniform random points, no star at all (true FOV given)
+random_unknown
+          the same random points, no field-of-view estimate
 ========  ==================================================================
 
 For each solver and condition it reports the solve rate, the false-solve
@@ -68,7 +70,8 @@ SHAPE = (768, 1024)
 FOV_DEG = 11.4
 N_BRIGHTEST = 30
 NOISE_PX = 0.1
-CONDITIONS = ("clean", "false", "fov3", "fov10", "unknown", "random")
+CONDITIONS = ("clean", "false", "fov3", "fov10", "unknown", "random", "random_unknown")
+RANDOM_CONDITIONS = ("random", "random_unknown")
 FALSE_SOLVE_ARCSEC = 60.0
 ARCSEC = np.pi / (180.0 * 3600.0)
 
@@ -133,9 +136,13 @@ def make_cases(condition, n, mag_limit, seed):
             fov = FOV_DEG * (1.0 + off * (1 if crng.random() < 0.5 else -1))
         elif condition == "unknown":
             fov = None
-        elif condition == "random":
-            xy = crng.uniform([-0.5, -0.5], [w - 0.5, h - 0.5], (N_BRIGHTEST, 2))
+        elif condition in RANDOM_CONDITIONS:
+            # the same points for both random conditions
+            prng = np.random.default_rng([seed, i, CONDITIONS.index("random") + 1, int(round(10 * mag_limit))])
+            xy = prng.uniform([-0.5, -0.5], [w - 0.5, h - 0.5], (N_BRIGHTEST, 2))
+            crng = prng
             R = None
+            fov = None if condition == "random_unknown" else FOV_DEG
         xy = xy[:N_BRIGHTEST]
         xy = xy + crng.normal(0.0, NOISE_PX, xy.shape)
         cases.append({"xy": xy, "fov": fov, "R": R, "n_field": n_field if R is not None else 0})
@@ -404,7 +411,7 @@ def table(doc, clock="wall"):
                 if r is None or not r.get("supported", True):
                     cells += ["n/a"] * 4
                     continue
-                rate = f"{r['solve_rate']:.3f}" if cond != "random" else "-"
+                rate = f"{r['solve_rate']:.3f}" if cond not in RANDOM_CONDITIONS else "-"
                 err = r["boresight_error_arcsec_median"]
                 cells += [rate, str(r["n_false"]), f"{r[key + '_median']:.1f} / {r[key + '_p95']:.1f}",
                           "-" if err is None else f"{err:.1f}"]
@@ -426,9 +433,10 @@ def merge(docs):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=2000, help="attitudes per condition (default 2000)")
-    ap.add_argument("--n-random", type=int, default=None, help="random-point fields (default --n)")
+    ap.add_argument("--n-random", type=int, default=None, help="random-point fields per random condition (default --n)")
     ap.add_argument("--mag", type=float, nargs="+", default=[6.0, 5.0], help="catalogue limits of the fields")
-    ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
+    ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS,
+                    help="default all; random_unknown: the random points without a field-of-view estimate")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout-ms", type=float, default=None,
                     help="startrack's time budget per solve, where identify() takes one (default: its default)")
@@ -488,7 +496,7 @@ def main(argv=None):
     for mag in args.mag:
         per_mag = doc["results"][f"{mag:g}"] = {}
         for cond in args.conditions:
-            n = (args.n_random or args.n) if cond == "random" else args.n
+            n = (args.n_random or args.n) if cond in RANDOM_CONDITIONS else args.n
             cases = make_cases(cond, n, mag, args.seed)
             entry = per_mag[cond] = {"n": n, "n_field_ge6": int(sum(c["n_field"] >= 6 for c in cases))}
             if "startrack" in solvers:

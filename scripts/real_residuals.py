@@ -35,6 +35,14 @@ table per axis); "+ blind LUT" corrects the estimator's raw offsets with
 :func:`startrack.calibration.blind_lut` made from the clean SNR >= 10
 detections of the OTHER three frames (no truth, no catalogue: it assumes only
 uniform sub-pixel phases), so no frame is corrected with its own stars.
+"+ model LUT with fitted response" corrects them with model LUTs (one per axis,
+:func:`startrack.lut.response.response_luts`) of the pixel response -- an optical
+Gaussian (sigma_x, sigma_y) collected through nearest-neighbour crosstalk
+(alpha_x, alpha_y) -- fitted to the other three frames' catalogue-free
+statistics (:func:`startrack.lut.response.fit_response`: the bright stars'
+fitted widths and <cos 2 pi phase> of the cog 3x3, cog 5x5 and mle 5x5
+detections); each table is E[true | measured + noise] over uniform phases, the
+noise being the RMS Cramer-Rao bound of the frame's clean SNR >= 10 detections.
 
 ``--analyse`` adds the residual-floor analysis (docs/validation.md, section
 "What limits the residuals on the real frames"): the zenith from the nominal
@@ -48,7 +56,7 @@ Run::
 
     OPENBLAS_NUM_THREADS=1 python scripts/real_residuals.py [--analyse] [--out real_residuals.json]
 
-It prints a Markdown table (and the analysis). Takes 4-10 s on this machine.
+It prints a Markdown table (and the analysis). Takes about 40 s on this machine (the response fits).
 """
 
 from __future__ import annotations
@@ -89,10 +97,18 @@ ESTIMATORS = [
     ("mle 7x7 (sx, sy)", "mle", 7, "pair"),
     ("cog 3x3 + blind LUT", "cog", 3, "blind"),
     ("mle 5x5 (sx, sy) + blind LUT", "mle", 5, "pair", "blind"),
+    ("cog 3x3 + model LUT with fitted response", "cog", 3, "model"),
+    ("mle 5x5 (sx, sy) + model LUT with fitted response", "mle", 5, "pair", "model"),
 ]
 
+#: the detections whose phase statistics fit the pixel response ("model" rows): label -> (estimator, roi)
+RESPONSE_FIT_LABELS = {"cog 3x3": ("cog", 3), "cog 5x5": ("cog", 5), "mle 5x5 (sx, sy)": ("mle", 5)}
+#: how the response is fitted: with the bright stars' fitted widths as observables, and which parameters are tied
+RESPONSE_FIT = {"widths": True, "tie": "none"}
+
 #: rows refitted with one camera for the four frames (attitude.calibrate_camera: shared f, k1, principal point)
-JOINT = ["cog 5x5", "mle 5x5 (sx, sy)", "cog 3x3 + blind LUT", "mle 5x5 (sx, sy) + blind LUT"]
+JOINT = ["cog 5x5", "mle 5x5 (sx, sy)", "cog 3x3 + blind LUT", "mle 5x5 (sx, sy) + blind LUT",
+         "cog 3x3 + model LUT with fitted response", "mle 5x5 (sx, sy) + model LUT with fitted response"]
 
 
 def _real_dir():
@@ -108,14 +124,32 @@ def _raw_offsets(table, exclude, snr_min=10.0):
     return off[ok]
 
 
-def _apply_lut(table, lut):
-    """A copy of a star table with (x, y) corrected by `lut` (applied to the offsets from the ROI centre pixel)."""
+def _apply_lut(table, lut, lut_y=None):
+    """A copy of a star table with (x, y) corrected by `lut` (applied to the offsets from the ROI centre pixel).
+
+    With `lut_y`, `lut` corrects x and `lut_y` corrects y (a response that differs between the axes).
+    """
     off = np.column_stack([np.asarray(table["x"]) - table["roi_x"], np.asarray(table["y"]) - table["roi_y"]])
     cor = lut.apply(off)
+    if lut_y is not None:
+        cor[:, 1] = lut_y.apply(off)[:, 1]
     out = table.copy()
     out["x"] = table["roi_x"] + cor[:, 0]
     out["y"] = table["roi_y"] + cor[:, 1]
     return out
+
+
+def fit_frames_response(frames, exclude, *, snr_min=10.0):
+    """The pixel response fitted to the phase statistics of `frames` (RESPONSE_FIT_LABELS' clean detections with
+    SNR >= `snr_min`, and the bright stars' fitted widths); :func:`startrack.lut.response.fit_response`."""
+    from startrack.lut.response import fit_response
+
+    sx = float(np.median([f["sigma_x"] for f in frames]))
+    sy = float(np.median([f["sigma_y"] for f in frames]))
+    est = {lab: (e, k, {"sigma_psf": (sx, sy)} if e == "mle" else {}) for lab, (e, k) in RESPONSE_FIT_LABELS.items()}
+    off = {lab: np.concatenate([_raw_offsets(f["raw"][lab], exclude, snr_min) for f in frames]) for lab in est}
+    return fit_response(np.concatenate([f["widths"] for f in frames]) if RESPONSE_FIT["widths"] else None, off, est,
+                        tie=RESPONSE_FIT["tie"])
 
 
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
@@ -126,9 +160,11 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     from startrack.flags import BAD, Flag
     from startrack.io.real import read_real_frame
     from startrack.lut import blind_lut
+    from startrack.lut.response import response_luts
     from startrack.pipeline import process_frame, solve_frame
     from startrack.pipeline.sigma import estimate_sigma
     from startrack.sky.catalog import angular_separation
+    from startrack.theory import crlb
     from startrack.units import RAD_PER_ARCSEC
 
     cv2.setNumThreads(1)
@@ -136,7 +172,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     per_frame = []
     for name in FRAMES:
         rf = read_real_frame(Path(real_dir) / name)
-        sx, sy, _ = estimate_sigma(rf.data, saturation=rf.saturation)
+        sx, sy, sig_info = estimate_sigma(rf.data, saturation=rf.saturation)
         sigma = float(np.sqrt(sx * sy))
         ref, _ = solve_frame(rf.data, 11.4, epoch=rf.epoch, saturation=rf.saturation)
         if not ref.solved:
@@ -159,8 +195,14 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             tables[label] = process_frame(rf.data, estimator=est, roi=roi, sigma_psf=sig, background="local",
                                           saturation=rf.saturation, gain_e_per_adu=gain)
         per_frame.append({"name": name, "sigma_x": sx, "sigma_y": sy, "ref": ref, "tables": tables,
+                          "widths": np.column_stack([sig_info["sigma_x_each"], sig_info["sigma_y_each"]]),
                           "shape": rf.data.shape, "stars": stars_ref, "idrow": idrow, "sigma": sigma,
                           "noise_adu": noise, "gain": gain, "flux_by_id": flux})
+        if any("model" in mode for _, _, _, *mode in estimators):
+            per_frame[-1]["raw"] = {lab: tables[lab] if lab in tables else process_frame(
+                rf.data, estimator=e, roi=k, sigma_psf=(float(sx), float(sy)) if e == "mle" else sigma,
+                background="local", saturation=rf.saturation, gain_e_per_adu=gain)
+                for lab, (e, k) in RESPONSE_FIT_LABELS.items()}
     # "blind" variants: the estimator's raw offsets corrected by a blind LUT (calibration.blind_lut: no truth, no
     # catalogue, uniform sub-pixel phases assumed) made from the detections of the OTHER three frames
     blind_info = {}
@@ -173,6 +215,33 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
             fr["tables"][label] = _apply_lut(fr["tables"][label], lut)
             blind_info.setdefault(label, []).append({"n_samples": int(2 * sum(len(o) for o in others)),
                                                      "n_nodes": int(len(lut.true))})
+    # "model" variants: the raw offsets corrected by model LUTs (one per axis) of the pixel response fitted to the
+    # phase statistics of the OTHER three frames' detections (lut.response.fit_response: no catalogue, no truth)
+    model_info = {}
+    for label, est, roi, *mode in estimators:
+        if "model" not in mode:
+            continue
+        for i, fr in enumerate(per_frame):
+            fit = fit_frames_response([f for j, f in enumerate(per_frame) if j != i], exclude)
+            sig = (fr["sigma_x"], fr["sigma_y"]) if "pair" in mode else fr["sigma"]
+            # the table is E[true | measured + noise] with the noise of this frame's stars: the RMS Cramer-Rao bound
+            # of its clean SNR >= 10 detections (in e- through the background gain); the mle gets the noise model
+            # the detections were measured with (ROIs in e-, the frame's background noise)
+            raw = fr["tables"][label]
+            bright = (np.asarray(raw["snr"]) >= 10) & ((np.asarray(raw["flags"]) & exclude) == 0)
+            noise_e = float(fr["noise_adu"] * fr["gain"])
+            kw = {"noise_px": float(np.sqrt(np.mean(crlb(np.asarray(raw["flux_e"])[bright], fr["sigma"], noise_e)
+                                                    ** 2)))}
+            if est == "mle":
+                kw.update(read_noise_e=noise_e, flux_e=float(np.median(np.asarray(raw["flux_e"])[bright])))
+            lut_x, lut_y = response_luts(fit, est, roi, sigma_psf=None if est == "cog" else sig, **kw)
+            fr["tables"][label] = _apply_lut(raw, lut_x, lut_y)
+            model_info.setdefault(label, []).append({"held_out": fr["name"], "noise_px": kw["noise_px"],
+                                                     **fit.as_dict()})
+            log(f"{label}, {fr['name']}: response fitted on the other frames: sigma "
+                + ", ".join(f"{k} {v:.4f} +- {e:.4f}" for k, v, e in zip(("sx", "sy", "ax", "ay"), fit.values,
+                                                                            fit.errors))
+                + f", chi2 {fit.chi2:.1f} / {fit.dof}")
     for fr in per_frame:
         ref, stars_ref = fr["ref"], fr["stars"]
         kept = {}
@@ -193,6 +262,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
         # should be uniform, <cos 2 pi phi> = 0 +- 1/sqrt(2n); a pull towards pixel centres makes it positive
         fr["phases"] = {label: _raw_offsets(fr["tables"][label], exclude, snr_min=20.0) for label in fr["tables"]}
         del fr["tables"]
+        fr.pop("raw", None)
     rows = []
     fits = {}
     for label, *_ in estimators:
@@ -252,7 +322,7 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     rows.append({"estimator": "CRLB (noise floor)", "n_stars": int(len(cr)), "rms_x_px": float(np.sqrt(np.mean(cr**2))),
                  "rms_y_px": float(np.sqrt(np.mean(cr**2))), "rms_x_px_dof": float("nan"),
                  "rms_y_px_dof": float("nan"), "rms_arcsec": float("nan")})
-    info = {"blind_luts": blind_info, "joint_camera": joint,
+    info = {"blind_luts": blind_info, "model_luts": model_info, "joint_camera": joint,
             "frames": [{"name": f["name"], "sigma_x": f["sigma_x"], "sigma_y": f["sigma_y"], "gain": f["gain"],
                         "n_common": len(f["common"]), "common_hr": f["common"]} for f in per_frame]}
     return rows, info, {"fits": fits, "frames": per_frame}

@@ -42,6 +42,7 @@ _LAZY = {
     "read_bsc5": "sky",
     "mag_to_electrons": "sky",
     "Camera": "camera",
+    "Trajectory": "motion",
     "attitude_matrix": "sky",
     "radecroll_from_matrix": "sky",
     "read_frame": "io",
@@ -76,6 +77,7 @@ _LAZY = {
     "load_study": "study",
     "EstimatorSpec": "study",
     "find_minima": "study",
+    "Tracker": "sequence",
 }
 
 _SUBMODULES = {

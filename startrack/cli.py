@@ -24,7 +24,7 @@ import sys
 import traceback
 
 from startrack._version import __version__
-from startrack.commands import calibrate, database, demo, process, render, solve, study, theory
+from startrack.commands import calibrate, database, demo, process, render, sequence, solve, study, theory
 from startrack.commands.options import OneLineParser
 from startrack.errors import StartrackError
 
@@ -40,7 +40,7 @@ EXIT_INTERRUPT = 130
 EXIT_PIPE = 141
 
 #: command modules in the order they appear in ``startrack --help``
-COMMANDS = (demo, process, render, solve, calibrate, database, study, theory)
+COMMANDS = (demo, process, render, solve, calibrate, database, study, theory, sequence)
 
 
 def build_parser() -> argparse.ArgumentParser:

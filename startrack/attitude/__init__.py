@@ -43,11 +43,15 @@ one k1 and (optionally) a free principal point to several frames; its
 calibrated camera, then only the attitude is fitted. With a principal point
 off the frame centre, RA/Dec/roll are those of the optical axis through it.
 
-Not modelled: annual aberration (up to 20 arcsec, nearly a common shift plus
-a 1e-4 scale change, absorbed by the attitude and the focal length),
-refraction (the tetra3 frames were taken from the ground at 40-60 deg
-altitude: a few arcsec of differential refraction, partly absorbed by the
-focal length), parallax.
+Stellar aberration (up to 20 arcsec annual, nearly a common shift plus a
+2e-5 scale change, absorbed by the attitude and the focal length when not
+corrected) is corrected on request: :meth:`ReferenceStars.aberrated` moves
+the catalogue to its apparent directions (``solve_frame(..., aberration=True)``).
+:mod:`~startrack.attitude.wcs` gives a solution's world coordinates (pixel to
+RA/Dec and back, a TAN-SIP ``astropy.wcs.WCS``). Not modelled: refraction
+(the tetra3 frames were taken from the ground at 40-60 deg altitude: a few
+arcsec of differential refraction, partly absorbed by the focal length),
+parallax.
 
 References
 ----------

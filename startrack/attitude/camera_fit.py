@@ -27,6 +27,7 @@ __all__ = ["fit_camera", "calibrate_camera", "CameraCalibration", "check_attitud
 
 import dataclasses
 import logging
+import math
 
 import numpy as np
 
@@ -72,13 +73,18 @@ def check_attitude_camera(lens, shape=None, name: str = "lens") -> Camera:
 
 
 def _rotvec_matrix(w):
-    """Rotation matrix of a rotation vector (Rodrigues)."""
-    th = float(np.linalg.norm(w))
+    """Rotation matrix of a rotation vector (Rodrigues), in scalar arithmetic (a 3-vector: numpy's overhead
+    would dominate)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    th = math.sqrt(x * x + y * y + z * z)
     if th < 1e-15:
         return np.eye(3)
-    k = w / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+    x, y, z = x / th, y / th, z / th
+    s, c = math.sin(th), 1.0 - math.cos(th)
+    # I + sin(th) K + (1 - cos(th)) K^2, K the cross-product matrix of the unit axis (K^2 = k k^T - I)
+    return np.array([[1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+                     [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+                     [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)]])
 
 
 def _project_jacobian(ref, R, f, k1, cx, cy, f0, jac: bool = True):
@@ -93,15 +99,14 @@ def _project_jacobian(ref, R, f, k1, cx, cy, f0, jac: bool = True):
     z = c[:, 2]
     if not np.all(z > 0):
         z = np.where(z > 0, z, np.nan)
-    uv = c[:, :2] / z[:, None]
-    u, v = uv[:, 0], uv[:, 1]
+    u, v = c[:, 0] / z, c[:, 1] / z
     uu, vv, uxv = u * u, v * v, u * v
     r2 = uu + vv
     d = 1.0 + k1 * r2
     fd = f * d
-    pred = uv * fd[:, None]
-    pred[:, 0] += cx
-    pred[:, 1] += cy
+    pred = np.empty((len(c), 2))
+    pred[:, 0] = u * fd + cx
+    pred[:, 1] = v * fd + cy
     if not jac:
         return pred, None
     # d(x, y)/d(u, v): [[xu, xv], [xv, yv]]; d(u, v)/d(delta) from dc/d(delta) = -[c]x (dX = (0, Z, -Y),
@@ -109,15 +114,21 @@ def _project_jacobian(ref, R, f, k1, cx, cy, f0, jac: bool = True):
     # du = (-u v, 1 + u^2, -v), dv = (-(1 + v^2), u v, u)
     fk2 = 2.0 * f * k1
     xu, xv, yv = fd + fk2 * uu, fk2 * uxv, fd + fk2 * vv
-    J = np.zeros((len(c), 2, 7))
-    J[:, 0, 0] = -xu * uxv - xv * (1.0 + vv)
-    J[:, 0, 1] = xu * (1.0 + uu) + xv * uxv
+    a, b = 1.0 + uu, 1.0 + vv
+    J = np.empty((len(c), 2, 7))
+    J[:, 0, 0] = -xu * uxv - xv * b
+    J[:, 0, 1] = xu * a + xv * uxv
     J[:, 0, 2] = xv * u - xu * v
-    J[:, 1, 0] = -xv * uxv - yv * (1.0 + vv)
-    J[:, 1, 1] = xv * (1.0 + uu) + yv * uxv
+    J[:, 1, 0] = -xv * uxv - yv * b
+    J[:, 1, 1] = xv * a + yv * uxv
     J[:, 1, 2] = yv * u - xv * v
-    J[:, :, 3] = uv * (f0 * d)[:, None]
-    J[:, :, 4] = uv * (f * r2)[:, None]
+    g = f0 * d
+    J[:, 0, 3] = u * g
+    J[:, 1, 3] = v * g
+    h = f * r2
+    J[:, 0, 4] = u * h
+    J[:, 1, 4] = v * h
+    J[:, :, 5:] = 0.0
     J[:, 0, 5] = 1.0
     J[:, 1, 6] = 1.0
     return pred, J

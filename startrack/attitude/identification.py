@@ -66,7 +66,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from startrack._validate import check_frame_shape, check_nonnegative, check_positive
-from startrack.attitude.camera_fit import check_attitude_camera
+from startrack.attitude.camera_fit import check_attitude_camera, fit_camera
 from startrack.attitude.estimation import solve_attitude, wahba_batch
 from startrack.attitude.matching import (
     check_detections,
@@ -75,7 +75,13 @@ from startrack.attitude.matching import (
     match_stars,
     predict_stars,
 )
-from startrack.attitude.patterns import DEFAULT_FOV_RANGE, EDGES, PatternDatabase, pattern_database
+from startrack.attitude.patterns import (
+    DEFAULT_FOV_RANGE,
+    EDGES,
+    PatternDatabase,
+    check_fov_range,
+    pattern_database,
+)
 from startrack.attitude.reference import ReferenceStars, reference_stars
 from startrack.attitude.result import SolveResult, not_solved, result_from_fit
 from startrack.attitude.tracking import SearchRecord, track
@@ -92,6 +98,9 @@ _EDGE_INDEX = {tuple(e): i for i, e in enumerate(EDGES.tolist())}
 #: for each assignment p of catalogue stars to detected stars 0..3, the catalogue edge of each detected edge
 _PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((p[i], p[j])))] for i, j in EDGES] for p in _PERMS])
 _COMBOS: dict = {}
+#: the options of :func:`track` that the refinement in :meth:`_Search._refine` follows, with track's defaults
+_TRACK_DEFAULTS = dict(iterations=4, fit_focal=True, fit_distortion=None, min_focal=5, min_distortion=8, clip=4.0,
+                       clip_floor_px=0.5)
 
 
 @functools.lru_cache(maxsize=64)
@@ -106,14 +115,17 @@ def _member(a, b) -> np.ndarray:
 
 
 def _combo_groups(n, n_extra=0):
-    """4-star combinations of the n brightest stars in batches by their faintest member (brightest first, about
-    15 or more each); then those of three of them with each of the next `n_extra` stars."""
+    """4-star combinations of the n brightest stars in batches by their faintest member (brightest first: for
+    n >= 7 those of the five brightest, then about 15 or more each); then those of three of them with each of the
+    next `n_extra` stars."""
     g = _COMBOS.get((n, n_extra))
     if g is None:
         g, batch = [], []
         for k in range(3, n):
             batch += [(*c, k) for c in itertools.combinations(range(k), 3)]
-            if len(batch) >= 15 and not (k == n - 2 and k >= 7):
+            # the first batch small (the five brightest stars: a clean field is solved there, cheaply), unless
+            # that adds a batch
+            if len(batch) >= (5 if not g and n >= 7 else 15) and not (k == n - 2 and k >= 7):
                 g.append(np.array(batch, dtype=np.int64))
                 batch = []
         if batch:
@@ -159,7 +171,7 @@ def _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radiu
         raise ParameterError(f"`false_alarm` must be a probability in (0, 1), got {false_alarm!r}")
     if int(min_matches) != min_matches or min_matches < 4:
         raise ParameterError(f"`min_matches` must be an integer >= 4, got {min_matches!r}")
-    if int(n_brightest) != n_brightest or n_brightest < 3:
+    if n_brightest is not None and (int(n_brightest) != n_brightest or n_brightest < 3):
         raise ParameterError(f"`n_brightest` must be an integer >= 3, got {n_brightest!r}")
     if n_extra is not None and (int(n_extra) != n_extra or n_extra < 0):
         raise ParameterError(f"`n_extra` must be an integer >= 0, got {n_extra!r}")
@@ -170,12 +182,24 @@ def _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radiu
     check_nonnegative("blend_px", blend_px)
 
 
+def _check_database(database, stars, fov_deg):
+    """ParameterError unless `database` is for `stars` and serves `fov_deg` (if given)."""
+    if database.meta["n_stars"] != len(stars) or database.meta["catalog_key"] != stars.catalog_key:
+        raise ParameterError(f"`database` was built for catalogue {database.meta['catalog_key']!r} "
+                             f"({database.meta['n_stars']} stars), not for `stars` ({stars.catalog_key!r}, "
+                             f"{len(stars)} stars)")
+    db_lo, db_hi = database.fov_range
+    if fov_deg is not None and not db_lo / 1.05 <= fov_deg <= db_hi * 1.05:
+        raise ParameterError(f"`fov_deg`={fov_deg:g} is outside the pattern database's range {db_lo:g}-{db_hi:g} "
+                             "deg; build one for it (`fov_range=`, or `startrack database build --fov-range`)")
+
+
 def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: ReferenceStars | None = None,
-             mag_limit: float = 6.5, epoch=None, n_brightest: int = 10, n_extra: int | None = None,
+             mag_limit: float = 6.5, epoch=None, n_brightest: int | None = None, n_extra: int | None = None,
              fov_tolerance: float = 0.12,
              centroid_tolerance_px: float = 1.0, match_radius_px: float = 3.0, min_matches: int = 6,
              false_alarm: float = 1e-6, max_candidates: int = 500, min_side_px: float = 20.0, refine: bool = True,
-             fit_mask=None, timeout_ms=None, database: PatternDatabase | None = None, fov_range=None,
+             fit_mask=None, timeout_ms=None, database=None, fov_range=None,
              max_rms_px=None, blend_px: float = 1.0, **track_kw) -> SolveResult:
     """Lost-in-space identification: attitude from detections and, when known, a nominal field of view.
 
@@ -205,7 +229,12 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
         It moves the verification stars only: the pattern database does not
         depend on it.
     n_brightest : int, optional
-        Detections whose 4-star combinations are looked up; default 10 (210 patterns; 3 is taken as 4).
+        Detections whose 4-star combinations are looked up; default 10
+        (210 patterns; 3 is taken as 4) with `fov_deg` or `lens` given, 8
+        (70 patterns) without: each of the five trial fields of view repeats
+        the search, and this bounds the time of rejecting a field without
+        stars. The fifth-star check uses the 3 x `n_brightest` (default 30)
+        brightest detections.
     n_extra : int, optional
         Then each of the next `n_extra` detections with three of the
         `n_brightest` (120 patterns each for 10), for fields where false
@@ -234,8 +263,12 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
     timeout_ms : float, optional
         Time budget of the search, milliseconds (> 0); default none. When it
         is spent the result is "not solved" with reason "time budget spent".
-    database : PatternDatabase, optional
-        The pattern database of `stars`; default :func:`pattern_database` for `fov_range`.
+    database : PatternDatabase or callable, optional
+        The pattern database of `stars`, or a function of no arguments
+        returning it (called only when there are enough detections to try,
+        e.g. to build or load it lazily); default :func:`pattern_database`
+        for `fov_range` (loaded, from memory or the disk cache, only then
+        too).
     fov_range : (float, float), optional
         Range of horizontal fields of view of the default database, degrees;
         default (5, 30), or +-30 % around a `fov_deg` outside it.
@@ -258,7 +291,8 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
     Raises
     ------
     ParameterError
-        A parameter out of range, or `fov_deg` outside the range of a given `database`.
+        A parameter out of range, or `fov_deg` outside the range of a given `database` (of a database
+        function's result: only when it is called).
     ShapeError
         `xy` is not (n, 2).
     """
@@ -278,20 +312,18 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
     max_rms = float(match_radius_px) / 3.0 if max_rms_px is None else float(max_rms_px)
     if stars is None:
         stars = reference_stars(mag_limit=mag_limit, epoch=epoch)
+    factory = None  # a database loaded only once the detections are known to be enough
     if database is None:
         if fov_range is None:
             lo, hi = DEFAULT_FOV_RANGE
             fov_range = (lo, hi) if fov_deg is None or lo <= fov_deg <= hi else (
                 max(fov_deg / 1.3, 0.5), min(fov_deg * 1.3, 60.0))
-        database = pattern_database(stars, fov_range=fov_range)
-    elif database.meta["n_stars"] != len(stars) or database.meta["catalog_key"] != stars.catalog_key:
-        raise ParameterError(f"`database` was built for catalogue {database.meta['catalog_key']!r} "
-                             f"({database.meta['n_stars']} stars), not for `stars` ({stars.catalog_key!r}, "
-                             f"{len(stars)} stars)")
-    db_lo, db_hi = database.fov_range
-    if fov_deg is not None and not db_lo / 1.05 <= fov_deg <= db_hi * 1.05:
-        raise ParameterError(f"`fov_deg`={fov_deg:g} is outside the pattern database's range {db_lo:g}-{db_hi:g} "
-                             "deg; build one for it (`fov_range=`, or `startrack database build --fov-range`)")
+        fov_range = check_fov_range(fov_range)
+        factory = functools.partial(pattern_database, stars, fov_range=fov_range)
+    elif callable(database) and not isinstance(database, PatternDatabase):
+        factory = database
+    else:
+        _check_database(database, stars, fov_deg)
     good = np.all(np.isfinite(xy), axis=1)
     det_index = np.flatnonzero(good)
     det_xy = xy[good]
@@ -302,6 +334,13 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
                           f"`min_matches`={min_matches})", **base)
     if n_det < min_matches:
         return not_solved(f"only {n_det} stars detected; at least `min_matches`={min_matches} are needed", **base)
+    if factory is not None:
+        database = factory()
+        if not hasattr(database, "lookup"):
+            raise ParameterError(f"`database` must be a PatternDatabase or a function returning one, got one "
+                                 f"returning {type(database).__name__}")
+        _check_database(database, stars, fov_deg)
+    db_lo, db_hi = database.fov_range
     if fov_deg is None:
         n_guess = max(1, int(np.ceil(np.log(db_hi / db_lo) / np.log(FOV_LADDER_STEP))))
         mid = np.sqrt(db_lo * db_hi)
@@ -310,8 +349,10 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
     else:
         # a calibrated lens fixes the scale: only centroid and catalogue errors remain
         guesses = [(float(fov_deg), min(float(fov_tolerance), 0.02) if lens is not None else float(fov_tolerance))]
+    # without a field-of-view estimate every trial field of view repeats the search: fewer stars bound the work
+    nb = (10 if fov_deg is not None else 8) if n_brightest is None else int(n_brightest)
     search = _Search(xy, det_xy, det_index, (h, w), stars, database, lens, guesses,
-                     n_brightest=max(int(n_brightest), 4),
+                     n_brightest=max(int(nb), 4), n_check=3 * (10 if n_brightest is None else int(n_brightest)),
                      n_extra=(0 if fov_deg is None else 4) if n_extra is None else int(n_extra),
                      ctol=float(centroid_tolerance_px), radius=float(match_radius_px), min_matches=int(min_matches),
                      false_alarm=float(false_alarm), max_candidates=int(max_candidates),
@@ -326,7 +367,7 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
     if search.timed_out:
         reason = (f"time budget spent (`timeout_ms`={timeout_ms:g}) after {n_hyp} hypotheses; not solved")
     elif n_hyp == 0:
-        reason = (f"no 4-star pattern of the {min(n_brightest, n_det)} brightest detections matches the catalogue "
+        reason = (f"no 4-star pattern of the {min(nb, n_det)} brightest detections matches the catalogue "
                   f"(V <= {stars.mag_limit:g}) at {fov_text}: wrong field of view, or too few catalogue stars in "
                   "the field")
     elif search.best[0] == 0:
@@ -345,7 +386,8 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
 class _Search:
     """The state of one lost-in-space search (see :func:`identify`)."""
 
-    def __init__(self, xy, det_xy, det_index, shape, stars, database, lens, guesses, *, n_brightest, n_extra, ctol,
+    def __init__(self, xy, det_xy, det_index, shape, stars, database, lens, guesses, *, n_brightest, n_check, n_extra,
+                 ctol,
                  radius,
                  min_matches, false_alarm, max_candidates, min_side_px, refine, fit_mask, max_rms, blend_px,
                  track_kw, t0, deadline):
@@ -353,7 +395,7 @@ class _Search:
         self.stars, self.db, self.lens, self.guesses = stars, database, lens, guesses
         self.nb = min(n_brightest, len(det_xy))
         self.n_extra = min(n_extra, len(det_xy) - self.nb)
-        self.n_check = min(3 * n_brightest, len(det_xy))
+        self.n_check = min(n_check, len(det_xy))
         self.ctol, self.radius, self.min_matches, self.false_alarm = ctol, radius, min_matches, false_alarm
         self.max_candidates, self.min_side_px, self.refine = max_candidates, min_side_px, refine
         self.fit_mask, self.max_rms, self.blend_px, self.track_kw = fit_mask, max_rms, blend_px, track_kw
@@ -394,25 +436,36 @@ class _Search:
                     return res
         return None
 
-    def _candidates(self, combos, fov, tol):
-        """Catalogue patterns matching the detected `combos` at trial `fov` +- `tol`, with their attitudes."""
+    def _geometry(self, combos, fov, tol):
+        """The detected patterns `combos` at trial `fov` +- `tol`: (camera, normalised coordinates, usable
+        combination mask, their chords (c, 6), longest chords, sorted edge ratios (c, 5), ratio tolerances)."""
         cam, uv, v = self._camera(fov)
         f0 = cam.focal_length_px
-        db, cat_v = self.db, self.stars.vectors
         dv = v[combos]  # (c, 4, 3)
         E = np.linalg.norm(dv[:, EDGES[:, 0]] - dv[:, EDGES[:, 1]], axis=2)  # (c, 6) chords
         Es = np.sort(E, axis=1)
         ok = Es[:, 0] * f0 >= self.min_side_px
         if not ok.any():
             return None
-        combos, E, Es = combos[ok], E[ok], Es[ok]
+        E, Es = E[ok], Es[ok]
         L = Es[:, 5]
         ratios = Es[:, :5] / L[:, None]
         # tolerance: the centroid errors on the chords, and how a focal length off by `tol` bends the
         # ratios through the projection (second order in the off-axis angle theta: at most 0.52 |1 - (1 + tol)^-2|
         # theta^2 for any four points of the frame, by simulation, for tol in [-0.25, 0.25] and FOV 11-28 deg)
-        theta = np.arctan(np.linalg.norm(uv[combos], axis=2).max(axis=1))
+        theta = np.arctan(np.linalg.norm(uv[combos[ok]], axis=2).max(axis=1))
         e_c = 2.0 * np.sqrt(2.0) * self.ctol / (L * f0) + 0.6 * abs(1.0 - (1.0 + tol) ** -2) * theta**2 + 0.002
+        return cam, uv, ok, E, L, ratios, e_c
+
+    def _candidates(self, combos, fov, tol):
+        """Catalogue patterns matching the detected `combos` at trial `fov` +- `tol`, with their attitudes."""
+        geo = self._geometry(combos, fov, tol)
+        if geo is None:
+            return None
+        cam, uv, ok, E, L, ratios, e_c = geo
+        f0 = cam.focal_length_px
+        db, cat_v = self.db, self.stars.vectors
+        combos = combos[ok]
         row, keys = _query_keys(ratios, e_c, db.bin_width)
         qi, prow = db.lookup(keys)
         ci = row[qi]
@@ -504,57 +557,46 @@ class _Search:
         fixed_rows = rows_map[pattern]
         rows, pred = predict_stars(stars, R, lens)
         pi, dj, _ = match_stars(pred, det_xy, self.radius, det_tree=tree)
-        k = len(pi)
-        if k < 5:
+        if len(pi) < 5:
             return None
-        # re-solve on every match (scale from the matched pairs), then verify again
-        R2, _, _ = solve_attitude(lens.pixels_to_vectors(det_xy[dj]), stars.vectors[rows[pi]], clip=np.inf)
-        rows2, pred2 = predict_stars(stars, R2, lens)
-        pi2, dj2, _ = match_stars(pred2, det_xy, self.radius, det_tree=tree)
-        if len(pi2) >= k:
-            R, rows, pred, pi, dj, k = R2, rows2, pred2, pi2, dj2, len(pi2)
-        # the radius the refinement will shrink to (as :func:`track` does: 5 x the RMS residual, 1 px at least):
-        # true matches stay inside it, chance matches spread over the whole match radius and do not
-        rms = float(np.sqrt(np.mean(np.sum((det_xy[dj] - pred[pi]) ** 2, axis=1))))
-        radius = min(self.radius, max(1.0, 5.0 * rms))
-        if radius < self.radius:
-            pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
-            k = len(pi)
-        n_fixed = int(np.count_nonzero(_member(rows[pi], fixed_rows)))
-        pf = false_match_probability(k, len(rows), len(det_xy), self.area, radius, n_fixed=n_fixed,
-                                     n_trials=n_trials)
-        why = ""
-        if k >= self.min_matches and pf <= self.false_alarm:
-            pf_local = self._local_p(rows, pred, pi, dj, fixed_rows, n_trials, radius)
-            if pf_local > self.false_alarm:
-                pf, why = pf_local, " (with the local detection density: stars clustered)"
+        first = (R, rows, pred, pi, dj)
+        test = self._test(rows, pred, pi, dj, fixed_rows, n_trials)
+        if not test[0]:
+            # re-solve on every match, with enough of them the focal length too (the pattern's scale is one
+            # chord's: off by the centroid errors, which widens the residuals and with them the match radius of the
+            # test), then verify again
+            if self.lens is None and len(pi) >= self.min_matches:  # enough matches: the test failed on the radius
+                R2, lens2, _, _ = fit_camera(det_xy[dj], stars.vectors[rows[pi]], R, lens, fit_focal=True,
+                                             fit_distortion=False, clip=np.inf)
+            else:
+                R2, _, _ = solve_attitude(lens.pixels_to_vectors(det_xy[dj]), stars.vectors[rows[pi]], clip=np.inf)
+                lens2 = lens
+            rows2, pred2 = predict_stars(stars, R2, lens2)
+            pi2, dj2, _ = match_stars(pred2, det_xy, self.radius, det_tree=tree)
+            if len(pi2) >= len(pi):
+                first, lens = (R2, rows2, pred2, pi2, dj2), lens2
+                test = self._test(rows2, pred2, pi2, dj2, fixed_rows, n_trials)
+        ok, k, n_pred, pf, why, radius, n_fixed, pi_r, dj_r = test
+        R, rows, pred = first[:3]
         if (k, -pf) > (self.best[0], -self.best[2]):
-            self.best = (k, len(rows), pf, why)
-        if k < self.min_matches or pf > self.false_alarm:
+            self.best = (k, n_pred, pf, why)
+        if not ok:
             return None
         if not self.refine:
             inl = np.ones(k, dtype=bool)
-            return result_from_fit(R, lens, det_xy[dj], self.det_index[dj], rows[pi], stars, inl, det_xy[dj] - pred[pi],
-                                   radius, len(rows), len(det_xy), n_trials, n_fixed, self.min_matches,
-                                   self.false_alarm, self.t0, self.n_hyp)
+            return result_from_fit(R, lens, det_xy[dj_r], self.det_index[dj_r], rows[pi_r], stars, inl,
+                                   det_xy[dj_r] - pred[pi_r], radius, len(rows), len(det_xy), n_trials, n_fixed,
+                                   self.min_matches, self.false_alarm, self.t0, self.n_hyp)
         mask = None if self.fit_mask is None else np.asarray(self.fit_mask, dtype=bool)
-        kw = dict(match_radius_px=self.radius, min_matches=self.min_matches, false_alarm=self.false_alarm,
-                  blend_px=self.blend_px)
-        kw.update(self.track_kw)
-        cam = dict(lens=lens) if self.lens is not None else dict(focal_length_px=lens.focal_length_px)
-        record = SearchRecord(n_trials=n_trials, n_fixed=4, n_hypotheses=self.n_hyp, t0=self.t0)
-        res = track(self.xy, self.shape, R, stars=self.stars, fit_mask=mask, search=record, **cam, **kw)
-        if not res.solved:
-            log.debug("hypothesis refined but rejected: %s", res.reason)
+        if set(self.track_kw) <= set(_TRACK_DEFAULTS):
+            out = self._refine(first, lens, stars, n_trials, mask)
+        else:  # other options of `track`: let it refine
+            out = self._track(R, lens, mask, n_trials)
+        if out is None:
             return None
+        res, rows_f, pred_f, pi_f, dj_f, r_f = out
         rms = float(np.hypot(*res.rms_px))
-        fl = res.lens
-        stars_f, map_f = self.stars.blend(self.blend_px / fl.focal_length_px) if self.blend_px > 0 else (
-            self.stars, np.arange(len(self.stars)))
-        rows_f, pred_f = predict_stars(stars_f, res.rotation, fl)
-        r_f = min(self.radius, max(1.0, 5.0 * rms))  # the radius of the refinement's last match, as in `track`
-        pi_f, dj_f, _ = match_stars(pred_f, det_xy, r_f, det_tree=tree)
-        pf_local = self._local_p(rows_f, pred_f, pi_f, dj_f, map_f[pattern], n_trials, r_f)
+        pf_local = self._local_p(rows_f, pred_f, pi_f, dj_f, fixed_rows, n_trials, r_f)
         if rms > self.max_rms or pf_local > self.false_alarm:
             why = (f"RMS residual {rms:.3g} px above `max_rms_px`={self.max_rms:g} (chance matches)"
                    if rms > self.max_rms else f"local false-match probability {pf_local:.3g}")
@@ -564,9 +606,105 @@ class _Search:
             return None
         return res
 
+    def _test(self, rows, pred, pi, dj, fixed_rows, n_trials):
+        """The false-match tests of one match of a hypothesis: (passed, k, n_predicted, p, why, radius, n_fixed,
+        pred_index, det_index) on the match at the radius the refinement will shrink to."""
+        det_xy = self.det_xy
+        k = len(pi)
+        # the radius the refinement will shrink to (as :func:`track` does: 5 x the RMS residual, 1 px at least):
+        # true matches stay inside it, chance matches spread over the whole match radius and do not
+        rms = float(np.sqrt(np.mean(np.sum((det_xy[dj] - pred[pi]) ** 2, axis=1))))
+        radius = min(self.radius, max(1.0, 5.0 * rms))
+        if radius < self.radius:
+            pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=self.tree)
+            k = len(pi)
+        n_fixed = int(np.count_nonzero(_member(rows[pi], fixed_rows)))
+        pf = false_match_probability(k, len(rows), len(det_xy), self.area, radius, n_fixed=n_fixed,
+                                     n_trials=n_trials)
+        why = ""
+        if k >= self.min_matches and pf <= self.false_alarm:
+            pf_local = self._local_p(rows, pred, pi, dj, fixed_rows, n_trials, radius)
+            if pf_local > self.false_alarm:
+                pf, why = pf_local, " (with the local detection density: stars clustered)"
+        ok = k >= self.min_matches and pf <= self.false_alarm
+        return ok, k, len(rows), pf, why, radius, n_fixed, pi, dj
+
+    def _track(self, R, lens, mask, n_trials):
+        """Refinement by :func:`track` (any of its options); the result and its final match, or None."""
+        kw = dict(match_radius_px=self.radius, min_matches=self.min_matches, false_alarm=self.false_alarm,
+                  blend_px=self.blend_px)
+        kw.update(self.track_kw)
+        cam = dict(lens=lens) if self.lens is not None else dict(focal_length_px=lens.focal_length_px)
+        record = SearchRecord(n_trials=n_trials, n_fixed=4, n_hypotheses=self.n_hyp, t0=self.t0)
+        res = track(self.xy, self.shape, R, stars=self.stars, fit_mask=mask, search=record, **cam, **kw)
+        if not res.solved:
+            log.debug("hypothesis refined but rejected: %s", res.reason)
+            return None
+        fl = res.lens
+        stars_f = self.stars.blend(self.blend_px / fl.focal_length_px)[0] if self.blend_px > 0 else self.stars
+        rows_f, pred_f = predict_stars(stars_f, res.rotation, fl)
+        r_f = min(self.radius, max(1.0, 5.0 * float(np.hypot(*res.rms_px))))  # the radius of its last match
+        pi_f, dj_f, _ = match_stars(pred_f, self.det_xy, r_f, det_tree=self.tree)
+        return res, rows_f, pred_f, pi_f, dj_f, r_f
+
+    def _refine(self, first, lens, stars, n_trials, mask):
+        """:func:`track`'s predict-match-fit rounds (the same steps and options), started from the hypothesis'
+        match `first` = (R, rows, pred, pred_index, det_index) at the full radius, which is its first round.
+
+        Returns the SolveResult and the last match (rows, predicted xy, pred_index, det_index, radius), or None
+        when it is not solved."""
+        o = dict(_TRACK_DEFAULTS, **self.track_kw)
+        det_xy, tree = self.det_xy, self.tree
+        fit_focal, fit_distortion = bool(o["fit_focal"]), o["fit_distortion"]
+        if self.lens is not None:
+            fit_focal, fit_distortion = False, False
+        else:  # as `track` builds it from the focal length alone
+            lens = Camera(shape=tuple(self.shape), focal_length_px=float(lens.focal_length_px))
+        mask = np.ones(len(det_xy), dtype=bool) if mask is None else mask[self.det_index]
+        R, rows, pred, pi, dj = first
+        radius = self.radius
+        fit = last = None
+        for it in range(max(int(o["iterations"]), 1)):
+            if it > 0:
+                rows, pred = predict_stars(stars, R, lens)
+                pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
+            if len(pi) < 3:
+                return None
+            order = np.argsort(dj)
+            if last is not None and np.array_equal(dj[order], last[0]) and np.array_equal(rows[pi[order]], last[1]):
+                at = last[2][np.searchsorted(last[0], dj)]
+                fit = (rows, pi, dj, fit[3][at], fit[4][at], radius, pred)
+                break
+            last = (dj[order], rows[pi[order]], order)
+            n = len(pi)
+            ff = fit_focal and n >= o["min_focal"]
+            fd = (n >= o["min_distortion"]) if fit_distortion is None else (
+                bool(fit_distortion) and n >= o["min_distortion"])
+            fm = mask[dj] if mask[dj].sum() >= 3 else None
+            R, lens, inl, res = fit_camera(det_xy[dj], stars.vectors[rows[pi]], R, lens, fit_focal=ff,
+                                           fit_distortion=fd, clip=o["clip"], clip_floor_px=o["clip_floor_px"],
+                                           fit_mask=fm)
+            fit = (rows, pi, dj, inl, res, radius, None)
+            rms = float(np.sqrt(np.mean(np.sum(res[inl] ** 2, axis=1))))
+            radius = min(self.radius, max(1.0, 5.0 * rms))
+        rows, pi, dj, inl, res, radius, pred = fit
+        out = result_from_fit(R, lens, det_xy[dj], self.det_index[dj], rows[pi], stars, inl, res, radius, len(rows),
+                              len(det_xy), max(n_trials, 1), 4, self.min_matches, self.false_alarm, self.t0,
+                              self.n_hyp)
+        if not out.solved:
+            log.debug("hypothesis refined but rejected: %s", out.reason)
+            return None
+        r_f = min(self.radius, max(1.0, 5.0 * float(np.hypot(*out.rms_px))))
+        if pred is None or r_f != radius:  # the rounds ran out (or rounding): match the final solution
+            rows, pred = predict_stars(stars, R, lens)
+            pi, dj, _ = match_stars(pred, det_xy, r_f, det_tree=tree)
+            radius = r_f
+        return out, rows, pred, pi, dj, radius
+
     def _local_p(self, rows, pred, pi, dj, fixed_rows, n_trials, radius):
         matched = np.full(len(rows), -1, dtype=np.int64)
         matched[pi] = dj
         fixed = _member(rows, fixed_rows) & (matched >= 0)
         return local_false_match_probability(pred, self.det_xy, radius, self.local_r, matched_det=matched,
-                                             fixed=fixed, area_px=self.area, n_trials=n_trials, det_tree=self.tree)
+                                             fixed=fixed, area_px=self.area, n_trials=n_trials, det_tree=self.tree,
+                                             threshold=self.false_alarm)

@@ -58,7 +58,19 @@ def predict_stars(stars: ReferenceStars, R, camera: Camera, margin: float = 0.0)
     idx = np.asarray(stars.tree.query_ball_point(R[2], 2.0 * np.sin(radius / 2.0)), dtype=np.int64)
     if len(idx) == 0:
         return idx, np.zeros((0, 2))
-    xy = camera.vectors_to_pixels(stars.vectors[idx] @ R.T)
+    c = stars.vectors[idx] @ np.asarray(R, dtype=float).T
+    dc = camera.dist_coeffs
+    if dc is None or not np.any(dc[1:]):
+        # pinhole with at most k1 (the attitude code's camera): the projection inline, as Camera does it
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = np.where(c[:, 2] > 0, c[:, 2], np.nan)
+            u, v = c[:, 0] / z, c[:, 1] / z
+            d = 1.0 if dc is None else 1.0 + float(dc[0]) * (u * u + v * v)
+            x, y = camera.cx + camera.fx * u * d, camera.cy + camera.fy * v * d
+            h, w = camera.shape
+            on = (x >= -0.5 + margin) & (x <= w - 0.5 - margin) & (y >= -0.5 + margin) & (y <= h - 0.5 - margin)
+        return idx[on], np.column_stack([x[on], y[on]])
+    xy = camera.vectors_to_pixels(c)
     on = camera.contains(xy, margin)
     return idx[on], xy[on]
 
@@ -153,7 +165,7 @@ def binomial_tail(k: int, n: int, p: float) -> float:
 
 def local_false_match_probability(pred_xy, det_xy, radius_px: float, local_radius_px: float, *,
                                   matched_det=None, fixed=None, area_px: float, n_trials: int = 1,
-                                  det_tree=None) -> float:
+                                  det_tree=None, threshold: float | None = None) -> float:
     """False-match probability with a local detection density for each predicted star (cluster-robust).
 
     Parameters
@@ -178,6 +190,11 @@ def local_false_match_probability(pred_xy, det_xy, radius_px: float, local_radiu
         Hypotheses tested (Bonferroni factor).
     det_tree : cKDTree, optional
         A tree on `det_xy`.
+    threshold : float, optional
+        Only whether the probability is at most this matters: when the
+        binomial tail with the largest p_i (which bounds the Poisson-binomial
+        tail from above) is already at most `threshold`, that bound is
+        returned instead of the exact value. Default none: always exact.
 
     Returns
     -------
@@ -197,11 +214,21 @@ def local_false_match_probability(pred_xy, det_xy, radius_px: float, local_radiu
     k = int(np.count_nonzero((matched_det >= 0) & free))
     if k == 0:
         return 1.0
-    tree = cKDTree(det_xy) if det_tree is None else det_tree
-    c = np.asarray(tree.query_ball_point(pred_xy[free], local_radius_px, return_length=True), dtype=float)
+    pf = pred_xy[free]
+    if len(pf) * len(det_xy) <= _BRUTE_FORCE_PAIRS and np.isfinite(pf).all():
+        d2 = (pf[:, 0, None] - det_xy[None, :, 0]) ** 2 + (pf[:, 1, None] - det_xy[None, :, 1]) ** 2
+        c = np.count_nonzero(d2 <= local_radius_px**2, axis=1).astype(float)
+    else:
+        tree = cKDTree(det_xy) if det_tree is None else det_tree
+        c = np.asarray(tree.query_ball_point(pf, local_radius_px, return_length=True), dtype=float)
     c -= (matched_det[free] >= 0)
     rho = np.maximum(len(det_xy) / float(area_px), (c - 1.0) / (np.pi * local_radius_px**2))
     p = -np.expm1(-rho * np.pi * radius_px**2)
+    if threshold is not None:
+        # X is stochastically below Binomial(n, max p_i): that tail bounds P(X >= k)
+        bound = min(1.0, n_trials * binomial_tail(k, len(p), float(p.max())))
+        if bound <= threshold:
+            return float(bound)
     # Poisson-binomial distribution of the number of chance matches, by recursion over the stars
     dist = np.zeros(len(p) + 1)
     dist[0] = 1.0

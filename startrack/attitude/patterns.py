@@ -48,6 +48,7 @@ from __future__ import annotations
 
 __all__ = ["PatternDatabase", "build_pattern_database", "pattern_database", "pattern_cache_dir",
            "cached_pattern_files", "clear_pattern_cache", "edge_ratios", "pattern_keys", "catalog_checksum",
+           "check_fov_range",
            "DEFAULT_FOV_RANGE", "FORMAT_VERSION", "EDGES"]
 
 import hashlib
@@ -76,6 +77,7 @@ FORMAT_VERSION = 3
 #: the six edges of a 4-star pattern, as pairs of its star positions 0..3
 EDGES = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
 _MEMORY: dict = {}
+_NAMES: dict = {}
 
 
 def edge_ratios(vectors):
@@ -190,21 +192,48 @@ class PatternDatabase:
         return _sha256(*self._stored())
 
     def lookup(self, keys):
-        """Patterns with any of `keys`: (query index, pattern row) pairs, both int64 arrays (in key order)."""
+        """Patterns with any of `keys`: (query index, pattern row) pairs, both int64 arrays (in key order).
+
+        One binary search per query in the distinct keys (:meth:`key_index`, half the size of the pattern
+        list and in 32 bits where the keys fit), with the queries sorted so the searches stay close in memory.
+        """
         q = np.asarray(keys, dtype=np.int64)
-        order = np.argsort(q, kind="stable")  # sorted needles: the binary searches stay close in memory
+        distinct, first, count = self.key_index()
+        if len(distinct) == 0 or len(q) == 0:
+            e = np.zeros(0, dtype=np.int64)
+            return e, e
+        order = np.argsort(q, kind="stable")
         qs = q[order]
-        lo = np.searchsorted(self.keys, qs, side="left")
-        hi = np.searchsorted(self.keys, qs, side="right")
-        cnt = hi - lo
+        if distinct.dtype == np.int32:  # a search in the same type (numpy would convert the whole table)
+            qs = np.clip(qs, -(2**31), 2**31 - 1).astype(np.int32)
+        pos = np.minimum(np.searchsorted(distinct, qs), len(distinct) - 1)
+        hit = distinct[pos] == qs
+        order, pos = order[hit], pos[hit]
+        cnt = count[pos].astype(np.int64)
         total = int(cnt.sum())
         if total == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e
         qi = np.repeat(order, cnt)
-        start = np.cumsum(cnt) - cnt
-        rows = np.repeat(lo - start, cnt) + np.arange(total)
+        rows = np.repeat(first[pos].astype(np.int64) - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
         return qi, rows
+
+    def key_index(self):
+        """The distinct keys (ascending), the row of each one's first pattern and its number of patterns.
+
+        Computed on first use (a few ms) and kept; int32 arrays where the values fit, else int64.
+        """
+        got = self.__dict__.get("_key_index")
+        if got is None:
+            k = self.keys
+            first = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]])) if len(k) else np.zeros(0, np.int64)
+            count = np.diff(np.append(first, len(k)))
+            distinct = k[first]
+            small = len(k) < 2**31 and (len(k) == 0 or (k[0] >= -(2**31) and k[-1] < 2**31))
+            t = np.int32 if small else np.int64
+            got = (distinct.astype(t), first.astype(t), count.astype(t))
+            self.__dict__["_key_index"] = got
+        return got
 
     def to_bytes(self) -> bytes:
         """The database as an ``.npz`` file's bytes (arrays and JSON metadata with the checksum)."""
@@ -384,6 +413,12 @@ def catalog_checksum(vectors, mag) -> str:
     return h.hexdigest()[:20]
 
 
+def check_fov_range(fov_range) -> tuple:
+    """`fov_range` as (smallest, largest) horizontal fields of view in degrees, 0.5 <= smallest < largest <= 60;
+    ParameterError otherwise."""
+    return _check_fov_range(fov_range)
+
+
 def _check_fov_range(fov_range):
     try:
         lo, hi = (float(x) for x in fov_range)
@@ -443,8 +478,12 @@ def pattern_database(stars, *, fov_range=DEFAULT_FOV_RANGE, stars_per_field: int
         stays in memory).
     """
     lo, hi = _check_fov_range(fov_range)
-    settings = _settings(stars.catalog_key, len(stars), stars.mag_limit, (lo, hi), stars_per_field, bin_width)
-    name = _file_name(settings)
+    ck = (stars.catalog_key, len(stars), stars.mag_limit, lo, hi, stars_per_field, bin_width)
+    got = _NAMES.get(ck)  # the settings and file name of a call seen before (a checksum spared per solve)
+    if got is None:
+        settings = _settings(stars.catalog_key, len(stars), stars.mag_limit, (lo, hi), stars_per_field, bin_width)
+        got = _NAMES[ck] = (settings, _file_name(settings))
+    settings, name = got
     db = None if rebuild else _MEMORY.get(name)
     if db is not None:
         return db

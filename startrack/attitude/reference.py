@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from startrack._validate import check_finite
 from startrack.errors import ParameterError
+from startrack.sky.aberration import aberrate, check_velocity_kms
 from startrack.sky.catalog import apply_proper_motion, radec_to_vectors, read_bsc5
 
 
@@ -50,6 +51,10 @@ class ReferenceStars:
         is then a checksum of the stars).
     catalog_vectors : ndarray (m, 3) or None
         Unit vectors at the catalogue's own epoch; default None (`vectors`).
+    velocity_kms : tuple of 3 floats or None
+        Observer's barycentric velocity (km/s, ICRS) for which `vectors` are
+        apparent directions (stellar aberration, :meth:`aberrated`); default
+        None (astrometric directions).
     """
 
     ids: np.ndarray
@@ -59,6 +64,7 @@ class ReferenceStars:
     mag_limit: float
     catalog_id: str | None = None
     catalog_vectors: np.ndarray | None = None
+    velocity_kms: tuple | None = None
 
     @property
     def catalog_key(self) -> str:
@@ -78,6 +84,20 @@ class ReferenceStars:
     def base_vectors(self) -> np.ndarray:
         """Unit vectors at the catalogue epoch (what the pattern database is built from)."""
         return self.vectors if self.catalog_vectors is None else self.catalog_vectors
+
+    def aberrated(self, velocity_kms):
+        """The stars at their apparent directions for an observer moving at `velocity_kms` (km/s, ICRS, barycentric).
+
+        The catalogue key and base vectors stay (one pattern database serves
+        both); :func:`startrack.sky.aberration.aberrate` moves `vectors`. The
+        stars must be astrometric (`velocity_kms` None).
+        """
+        if self.velocity_kms is not None:
+            raise ParameterError("these reference stars are already corrected for aberration "
+                                 f"(velocity {list(self.velocity_kms)} km/s)")
+        v = check_velocity_kms("velocity_kms", velocity_kms)
+        return dataclasses.replace(self, vectors=aberrate(self.vectors, v), catalog_vectors=self.base_vectors,
+                                   velocity_kms=tuple(float(c) for c in v))
 
     def blend(self, radius_rad: float):
         """Stars closer than `radius_rad` merged into one entry each (a close double seen as one star).
@@ -139,7 +159,7 @@ class ReferenceStars:
             stars = ReferenceStars(ids=self.ids[keep], vectors=merged(self.vectors), mag=-2.5 * np.log10(fsum),
                                    epoch=self.epoch, mag_limit=self.mag_limit,
                                    catalog_id=f"{self.catalog_key}-blend{key:.6g}",
-                                   catalog_vectors=merged(self.base_vectors))
+                                   catalog_vectors=merged(self.base_vectors), velocity_kms=self.velocity_kms)
             out = (stars, rows)
         cache[key] = out
         return out

@@ -12,6 +12,7 @@ import numpy as np
 
 from startrack.attitude.matching import false_match_probability, predict_stars
 from startrack.attitude.reference import ReferenceStars, reference_stars
+from startrack.attitude.wcs import check_solved, pixel_to_radec, radec_to_pixel, to_wcs
 from startrack.camera import Camera
 from startrack.sky import angular_separation
 from startrack.sky.rotations import radecroll_from_matrix
@@ -69,6 +70,12 @@ class SolveResult:
     ref_vectors : ndarray (n_matches, 3) or None
         ICRS unit vectors of the matched catalogue stars, rows as `matches`
         (what :func:`calibrate_camera` fits; not in :meth:`to_dict`).
+    velocity_kms : tuple of 3 floats or None
+        Observer's barycentric velocity (km/s, ICRS axes) for which the
+        catalogue was moved to apparent directions (stellar aberration,
+        :mod:`startrack.sky.aberration`); None when aberration was not
+        corrected. With it, `rotation` is the camera's orientation and
+        :meth:`pixel_to_radec` still gives catalogue (astrometric) positions.
     """
 
     solved: bool
@@ -94,6 +101,7 @@ class SolveResult:
     n_hypotheses: int = 0
     time_s: float = 0.0
     ref_vectors: np.ndarray | None = None
+    velocity_kms: tuple | None = None
 
     def __bool__(self) -> bool:
         return bool(self.solved)
@@ -115,6 +123,28 @@ class SolveResult:
     def camera(self) -> Camera | None:
         """The fitted camera (the same as :attr:`lens`; None if not solved)."""
         return self.lens
+
+    def pixel_to_radec(self, x, y):
+        """(RA, Dec), degrees, astrometric ICRS at the frame epoch, of pixels (x, y).
+
+        See :func:`startrack.attitude.wcs.pixel_to_radec`; SolveError for a result that is not solved.
+        """
+        return pixel_to_radec(self, x, y)
+
+    def radec_to_pixel(self, ra_deg, dec_deg):
+        """Pixels (x, y) of sky positions (degrees); the inverse of :meth:`pixel_to_radec`.
+
+        Raises SolveError for a result that is not solved.
+        """
+        return radec_to_pixel(self, ra_deg, dec_deg)
+
+    def to_wcs(self, *, sip_order: int = 5):
+        """The solution as an ``astropy.wcs.WCS`` (TAN-SIP; see :func:`startrack.attitude.wcs.to_wcs`; needs astropy).
+
+        Raises SolveError for a result that is not solved.
+        """
+        check_solved(self)
+        return to_wcs(self, sip_order=sip_order)
 
     def to_dict(self, *, matches: bool = True) -> dict:
         """Plain Python types for ``json.dumps``; NaN becomes None."""
@@ -145,6 +175,7 @@ class SolveResult:
             "n_hypotheses": int(self.n_hypotheses),
             "time_s": float(self.time_s),
             "rotation": None if self.rotation is None else np.asarray(self.rotation).tolist(),
+            "velocity_kms": None if self.velocity_kms is None else [float(c) for c in self.velocity_kms],
         }
         if matches:
             rows = []
@@ -173,6 +204,8 @@ def predict_catalogue(result: SolveResult, stars: ReferenceStars | None = None, 
         return Table({"cat_id": np.zeros(0, np.int64), "mag": np.zeros(0), "x": np.zeros(0), "y": np.zeros(0)})
     if stars is None:
         stars = reference_stars(mag_limit=6.5 if mag_limit is None else mag_limit, epoch=result.epoch)
+        if result.velocity_kms is not None:
+            stars = stars.aberrated(result.velocity_kms)
     rows, xy = predict_stars(stars, np.asarray(result.rotation), result.lens)
     return Table({"cat_id": stars.ids[rows], "mag": stars.mag[rows], "x": xy[:, 0], "y": xy[:, 1]})
 
@@ -261,6 +294,7 @@ def result_from_fit(R, lens: Camera, det_xy, det_index, ref_rows, stars: Referen
         n_matches=n_match, n_fit=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false, matches=matches,
         rotation=R, shape=tuple(lens.shape), principal_point=(lens.cx, lens.cy), epoch=stars.epoch,
         n_hypotheses=n_hyp, time_s=time.perf_counter() - t0, ref_vectors=stars.vectors[ref_rows],
+        velocity_kms=getattr(stars, "velocity_kms", None),
     )
     if not solved:
         log.info("not solved: %s", reason)

@@ -17,15 +17,19 @@ iwcog            IwCog           iteratively weighted CoG                      s
 ilsqf            Ilsqf           Nelder-Mead least-squares fit (per ROI)       sigma_psf, background
 lsq              Lsq             batched least-squares fit                     sigma_psf, background
 gauss_regression GaussRegression 2-D Gaussian regression (Nobach & Honkanen)   filter_sigma
-mle              Mle             maximum likelihood, Poisson + read noise      sigma_psf, read_noise_e, background
+mle              Mle             maximum likelihood, Poisson + read noise      sigma_psf, read_noise_e, background,
+                                                                               smear_px
+streak_cog       StreakCog       moment-based centroid of a streaked star      smear_px, sigma_psf
 ================ =============== ============================================= =================================
 
 ``accepted_settings(name)`` (:mod:`startrack.registry`) lists every setting
 an estimator takes. The modules besides the estimators: ``contract`` (the
 estimator contract, :func:`estimate_with_flags`), ``_batch`` (ROI-batch
-checks, the estimator base class, chunking) and ``_model`` (the separable
+checks, the estimator base class, chunking), ``_model`` (the separable
 Gaussian model, its batched solver and per-star Fisher matrix, shared by
-``lsq`` and ``mle``).
+``lsq`` and ``mle``), ``_smeared`` (the same for a streaked star, used by
+``lsq`` and ``mle`` with ``smear_px``) and ``streak`` (the moment-based
+streak centroid and :func:`streak_roi_size`, the ROI a streak needs).
 
 The estimator contract (``est(rois, mask=None) -> (n, 2)``, optional
 ``est.with_flags(rois, mask) -> (xy, flags)``) and :func:`estimate_with_flags`
@@ -49,6 +53,7 @@ from startrack.centroid.fit import Ilsqf, Lsq
 from startrack.centroid.iwcog import IwCog
 from startrack.centroid.mle import Mle
 from startrack.centroid.regression import GaussRegression
+from startrack.centroid.streak import StreakCog, streak_roi_size
 from startrack.registry import CENTROIDERS, get_centroider, register_centroider
 
 __all__ = [
@@ -65,6 +70,8 @@ __all__ = [
     "Lsq",
     "GaussRegression",
     "Mle",
+    "StreakCog",
+    "streak_roi_size",
 ]
 
 register_centroider("cog", cog)
@@ -76,3 +83,4 @@ register_centroider("ilsqf", Ilsqf)
 register_centroider("lsq", Lsq)
 register_centroider("gauss_regression", GaussRegression)
 register_centroider("mle", Mle)
+register_centroider("streak_cog", StreakCog)

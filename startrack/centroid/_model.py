@@ -14,6 +14,8 @@ what the fits share:
 - :func:`model_fisher_matrix`: the model's mean and derivatives at given
   parameters, handed to :func:`startrack.theory.fisher_matrix` (the one
   Fisher-matrix implementation) for the per-star Cramer-Rao bound.
+
+The smeared (streaked) counterpart is :mod:`startrack.centroid._smeared`.
 """
 
 from __future__ import annotations

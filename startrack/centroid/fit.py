@@ -19,6 +19,7 @@ from scipy.special import ndtr
 from startrack._validate import check_count, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
 from startrack.centroid._model import background_setting, finish_fit, fit_start, separable_fit, sigma_xy
+from startrack.centroid._smeared import fit_smeared_rois, run_rows, smear_repr, smear_setting
 
 
 class Lsq(EstimatorBase):
@@ -42,6 +43,12 @@ class Lsq(EstimatorBase):
         Convergence tolerance on x and y per iteration, px. Default 1e-6.
     max_iter : int
         Iteration limit; rows not converged are NaN and NOT_CONVERGED.
+    smear_px : None, (float, float), array_like (n, 2) or "fit"
+        The star's image motion during the exposure, (dx, dy) px: None
+        (default) a static spot; a pair or one per ROI: the smeared model
+        (:func:`startrack.theory.smeared_spot`), returning the mid-exposure
+        position; "fit": also fit the streak vector (see
+        :class:`startrack.centroid.Mle`, which shares the model).
 
     Examples
     --------
@@ -54,20 +61,37 @@ class Lsq(EstimatorBase):
     name = "lsq"
     accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
-    def __init__(self, *, sigma_psf, background=0.0, tol=1e-6, max_iter=30):
+    def __init__(self, *, sigma_psf, background=0.0, tol=1e-6, max_iter=30, smear_px=None):
         sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         check_positive("tol", tol)
         self.sigma_psf = sigma_psf
         self.background = background_setting(background)
         self.tol = float(tol)
         self.max_iter = check_count("max_iter", max_iter)
+        self.smear_px = smear_setting(smear_px)
         self._settings = {
             "sigma_psf": self.sigma_psf, "background": self.background, "tol": self.tol, "max_iter": self.max_iter,
         }
+        if self.smear_px is not None:
+            self._settings["smear_px"] = smear_repr(self.smear_px)
 
-    def fit(self, rois, mask=None):
-        """Full fit result: dict with ``xy`` (n, 2), ``flux``, ``background``, ``n_iter``, ``flags``."""
-        return run_chunked(self._fit, rois, mask)
+    def fit(self, rois, mask=None, *, smear_px="setting"):
+        """Full fit result: dict with ``xy`` (n, 2), ``flux``, ``background``, ``n_iter``, ``flags``.
+
+        With a smear (the setting, or `smear_px` here) also ``smear_px`` (n, 2),
+        the given or fitted streak vector, px.
+        """
+        smear = self.smear_px if isinstance(smear_px, str) and smear_px == "setting" else smear_setting(smear_px)
+        if smear is None:
+            return run_chunked(self._fit, rois, mask)
+        return run_rows(lambda r, m, d: self._fit_smeared(r, m, d), rois, mask, smear)
+
+    def _fit_smeared(self, rois, mask, smear):
+        data, good, flags = prepare(rois, mask)
+        return fit_smeared_rois(
+            data, good, flags, background=self.background, smear=smear, sigma=self.sigma_psf, read_noise_e=None,
+            max_iter=self.max_iter, tol=self.tol, return_crlb=False,
+        )
 
     def _fit(self, rois, mask):
         data, good, flags = prepare(rois, mask)

@@ -49,6 +49,7 @@ import numpy as np
 from startrack._validate import check_count, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
 from startrack.centroid._batch import EstimatorBase, prepare, run_chunked
 from startrack.centroid._model import background_setting, finish_fit, fit_start, model_fisher_matrix, separable_fit
+from startrack.centroid._smeared import fit_smeared_rois, run_rows, smear_repr, smear_setting
 from startrack.errors import ParameterError, ShapeError
 
 
@@ -79,6 +80,20 @@ class Mle(EstimatorBase):
         recovered to better than 1e-6 px.
     max_iter : int
         Iteration limit (default 30).
+    smear_px : None, (float, float), array_like (n, 2) or "fit"
+        The image motion of the star during the exposure, (dx, dy) px.
+        None (default): a static spot (the model above). A pair (one for
+        all ROIs) or an (n, 2) array (one per ROI): the smeared model
+        mu_ij = F m_ij(x0, y0, dx, dy) + b, m the time average of the spot
+        along its path (:func:`startrack.theory.smeared_spot`), and the
+        result is the mid-exposure position. "fit": the streak vector is
+        fitted too (reported as ``smear_px``, sign such that dx > 0, or
+        dx == 0 and dy >= 0: a streak and its reverse give the same image;
+        its direction is undetermined for streaks much shorter than the
+        PSF). The ROI must hold the whole streak:
+        :func:`startrack.centroid.streak.streak_roi_size` gives the size
+        (a streak cut by the ROI is still fitted, with the cut pixels in the
+        model, and flagged STREAK_CUT).
 
     Notes
     -----
@@ -105,7 +120,7 @@ class Mle(EstimatorBase):
     name = "mle"
     accepts_sigma_pair = True  # sigma_psf may be (sigma_x, sigma_y)
 
-    def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30):
+    def __init__(self, *, sigma_psf, read_noise_e=10.0, background="free", tol=5e-4, max_iter=30, smear_px=None):
         sigma_psf = check_sigma_psf("sigma_psf", sigma_psf)
         check_nonnegative("read_noise_e", read_noise_e)
         check_positive("tol", tol)
@@ -114,12 +129,15 @@ class Mle(EstimatorBase):
         self.background = background_setting(background)
         self.tol = float(tol)
         self.max_iter = check_count("max_iter", max_iter)
+        self.smear_px = smear_setting(smear_px)
         self._settings = {
             "sigma_psf": self.sigma_psf, "read_noise_e": self.read_noise_e, "background": self.background,
             "tol": self.tol, "max_iter": self.max_iter,
         }
+        if self.smear_px is not None:
+            self._settings["smear_px"] = smear_repr(self.smear_px)
 
-    def fit(self, rois, mask=None, *, return_crlb: bool = True):
+    def fit(self, rois, mask=None, *, return_crlb: bool = True, smear_px="setting"):
         """Fit every ROI; return a dict of arrays.
 
         Returns
@@ -130,8 +148,23 @@ class Mle(EstimatorBase):
             deviation of x and y (px) from the inverse Fisher matrix of all the
             fitted parameters at the estimate (only if `return_crlb`);
             ``n_iter`` (n,); ``flags`` (n,) int64. Failed rows are NaN.
+            With a smear (the setting, or `smear_px` here): ``xy`` is the
+            mid-exposure position, ``crlb`` uses the smeared model, and there
+            are also ``smear_px`` (n, 2) (the given or fitted streak, px),
+            ``crlb_streak`` (n, 2) (the bound along and across the streak,
+            px) and, for "fit", ``smear_crlb`` (n, 2) (the bound on dx, dy).
         """
-        return run_chunked(lambda r, m: self._fit(r, m, return_crlb), rois, mask)
+        smear = self.smear_px if isinstance(smear_px, str) and smear_px == "setting" else smear_setting(smear_px)
+        if smear is None:
+            return run_chunked(lambda r, m: self._fit(r, m, return_crlb), rois, mask)
+        return run_rows(lambda r, m, d: self._fit_smeared(r, m, d, return_crlb), rois, mask, smear)
+
+    def _fit_smeared(self, rois, mask, smear, return_crlb):
+        data, good, flags = prepare(rois, mask)
+        return fit_smeared_rois(
+            data, good, flags, background=self.background, smear=smear, sigma=self.sigma_psf,
+            read_noise_e=self.read_noise_e, max_iter=self.max_iter, tol=self.tol, return_crlb=return_crlb,
+        )
 
     def _fit(self, rois, mask, return_crlb):
         data, good, flags = prepare(rois, mask)

@@ -7,10 +7,16 @@ Subcommands::
     startrack calibrate blind FRAME... --out mylut [--roi 3 --estimator cog --histogram phases.png]
     startrack calibrate show NAME_OR_PATH [--sigma-psf S]
     startrack calibrate list
+    startrack calibrate dark FRAME... --out NAME [--method clipped_mean --hot-sigma 5]
+    startrack calibrate flat FRAME... --out NAME [--dark NAME --low 0.5 --high 1.5]
 
 ``--out NAME`` writes ``NAME.npz`` and ``NAME.json``; ``startrack process
-FRAME --lut NAME`` uses the LUT. No science here: everything comes from
-:mod:`startrack.lut` and :mod:`startrack.pipeline` (LUTs from frames).
+FRAME --lut NAME`` uses the LUT. ``calibrate dark`` and ``calibrate flat``
+write a master frame ``NAME.tif`` (float32) and ``NAME.json`` (its history and
+defect pixels), for ``startrack process FRAME --dark NAME --flat NAME``. No
+science here: everything comes from :mod:`startrack.lut`,
+:mod:`startrack.pipeline` (LUTs from frames) and
+:mod:`startrack.acquire.calibration` (masters).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from startrack.acquire.calibration import COMBINE_METHODS, master_dark, master_flat
+from startrack.acquire.master_files import load_master, master_paths, save_master
 from startrack.commands.options import (
     SigmaPsfOption,
     add_estimator,
@@ -35,11 +43,13 @@ from startrack.commands.options import (
 )
 from startrack.commands.paths import check_distinct_inputs, check_input, check_outputs, read_table_input
 from startrack.errors import CalibrationError, ParameterError
+from startrack.io import read_frame
 from startrack.lut import load_lut, load_lut_family, model_lut, shipped_luts
 from startrack.lut.files import file_stem
 from startrack.pipeline import blind_lut_from_frames, measured_lut_from_frames
 from startrack.plots import check_figure_path, save_phase_histograms
 from startrack.psf import PixelGaussian
+from startrack.sensor import PixelResponse
 
 __all__ = ["register"]
 
@@ -98,6 +108,14 @@ def register(subparsers) -> None:
                    help="average over this many y0 phases (non-separable estimators)")
     m.add_argument("--half-range", type=float, default=None, help="table over [-H, H] px (default K/2)")
     m.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="estimator settings, e.g. threshold=30")
+    r = m.add_argument_group("pixel response (default: an ideal pixel)")
+    r.add_argument("--crosstalk", type=float, default=None, metavar="ALPHA",
+                   help="inter-pixel crosstalk: charge fraction to each nearest neighbour")
+    r.add_argument("--crosstalk-xy", type=float, nargs=2, default=None, metavar=("AX", "AY"),
+                   help="crosstalk per axis; the LUT is for x (swap the values, and the PSF, for y)")
+    r.add_argument("--intrapixel", type=float, default=0.0, metavar="DEPTH",
+                   help="intra-pixel sensitivity loss at the pixel edge, 1 - DEPTH (2u)^2")
+    r.add_argument("--diffusion", type=float, default=0.0, metavar="PX", help="charge-diffusion sigma, px")
     _add_out(m)
     m.set_defaults(func=_cmd_model)
 
@@ -131,6 +149,7 @@ def register(subparsers) -> None:
     ls = sub.add_parser("list", help="list the shipped LUTs")
     add_json_flag(ls, help="print the list as JSON")
     ls.set_defaults(func=_cmd_list)
+    _register_masters(sub)
 
 
 def _summary(lut, paths=None) -> dict:
@@ -208,6 +227,15 @@ def _process_options(args) -> dict:
     return {"threshold": args.threshold, "background": args.background, "gain_e_per_adu": args.gain}
 
 
+def _response(args):
+    """The PixelResponse of ``calibrate model``'s response options (None: an ideal pixel)."""
+    if args.crosstalk is not None and args.crosstalk_xy is not None:
+        raise ParameterError("give `--crosstalk` or `--crosstalk-xy`, not both")
+    alpha = tuple(args.crosstalk_xy) if args.crosstalk_xy is not None else (args.crosstalk or 0.0)
+    resp = PixelResponse(crosstalk=alpha, intrapixel=args.intrapixel, diffusion_px=args.diffusion)
+    return None if resp.is_ideal else resp
+
+
 def _cmd_model(args) -> int:
     _check_out(args)
     lut = model_lut(
@@ -218,6 +246,7 @@ def _cmd_model(args) -> int:
         flux_e=args.flux_e,
         n_y_phases=args.y_phases,
         half_range=args.half_range,
+        response=_response(args),
         **_settings(args.set),
     )
     paths = lut.save(args.out)
@@ -304,4 +333,91 @@ def _cmd_list(args) -> int:
                 print(f"{r['name']}: {r['estimator']} {r['roi']}x{r['roi']}, sigma_psf {lo:g}..{hi:g} ({n} values)")
             else:
                 print(f"{r['name']}: {r['note']}")
+    return 0
+
+
+# -- master darks and flats -----------------------------------------------------------------------------------
+def _register_masters(sub) -> None:
+    d = sub.add_parser("dark", help="master dark and its hot/telegraphic pixels from a stack of dark frames")
+    d.add_argument("frames", nargs="+", metavar="FRAME",
+                   help="dark frames (PNG, TIFF, FITS) of the star frames' exposure, gain and temperature (3 or more)")
+    _add_combine(d)
+    d.add_argument("--hot-sigma", type=float, default=5.0, metavar="K",
+                   help="hot pixel: master level above the median by K robust sigmas (default 5)")
+    _add_master_out(d)
+    d.set_defaults(func=_cmd_dark)
+
+    f = sub.add_parser("flat", help="master flat (relative response, median 1) and its dead pixels from flat frames")
+    f.add_argument("frames", nargs="+", metavar="FRAME",
+                   help="flat-field frames (uniform light, unsaturated; 3 or more)")
+    f.add_argument("--dark", default=None, metavar="NAME", help="master dark of the flat frames' exposure")
+    _add_combine(f)
+    f.add_argument("--low", type=float, default=0.5, metavar="FRACTION",
+                   help="pixels below this response are defects (dead, low; in (0, 1), default 0.5)")
+    f.add_argument("--high", type=float, default=1.5, metavar="R",
+                   help="pixels above this response are defects (> 1, default 1.5)")
+    _add_master_out(f)
+    f.set_defaults(func=_cmd_flat)
+
+
+def _add_combine(p) -> None:
+    p.add_argument("--method", choices=COMBINE_METHODS, default="clipped_mean",
+                   help="per-pixel combination (default clipped_mean: rejects cosmic-ray hits)")
+    p.add_argument("--clip-sigma", type=float, default=4.0, metavar="K", help="clipping limit, sigmas (default 4)")
+
+
+def _add_master_out(p) -> None:
+    add_out(p, required=True, metavar="NAME",
+            help="output master: writes NAME.tif (float32) and NAME.json (history, defect pixels)")
+    add_json_flag(p, help="print the master's summary as JSON")
+
+
+def _check_master_out(args, inputs) -> None:
+    """Refuse a master name that is a folder, or whose frame/JSON would destroy an input or another file."""
+    if str(args.out) == "" or Path(args.out).is_dir():
+        raise ParameterError(f"`--out` {str(args.out)!r} is a folder; give a master name (NAME.tif and NAME.json "
+                             "are written)")
+    frame_path, json_path = master_paths(args.out)
+    check_outputs([("--out:" + str(args.out), frame_path, "frame", False),
+                   ("--out:" + str(args.out), json_path, "json", False)], inputs=inputs)
+
+
+def _read_stack(args) -> list:
+    _check_frames(args)
+    frames = []
+    for f in args.frames:
+        a = read_frame(f)
+        if a.ndim != 2:
+            raise ParameterError(f"`FRAME` {str(f)!r} must be a grey 2-D frame, got shape {a.shape}")
+        frames.append(a)
+    return frames
+
+
+def _master_summary(master, paths) -> dict:
+    info = master.info
+    d = {"n_frames": master.n_frames, "shape": list(master.defects.shape), "method": info.get("method"),
+         "n_defects": int(master.defects.sum()), "rejected_fraction": info.get("rejected_fraction")}
+    for k in ("median_adu", "spread_adu", "temporal_noise_adu", "n_hot", "n_telegraphic", "low", "high"):
+        if k in info:
+            d[k] = info[k]
+    d["files"] = [str(p) for p in paths]
+    return d
+
+
+def _cmd_dark(args) -> int:
+    _check_master_out(args, args.frames)
+    stack = _read_stack(args)
+    master = master_dark(stack, method=args.method, clip_sigma=args.clip_sigma, hot_sigma=args.hot_sigma)
+    _print(_master_summary(master, save_master(args.out, master)), args.json)
+    return 0
+
+
+def _cmd_flat(args) -> int:
+    dark_inputs = list(master_paths(args.dark)) if args.dark else []
+    _check_master_out(args, [*args.frames, *dark_inputs])
+    dark = load_master(args.dark, "dark") if args.dark else None
+    stack = _read_stack(args)
+    master = master_flat(stack, dark=dark, method=args.method, clip_sigma=args.clip_sigma, low=args.low,
+                         high=args.high)
+    _print(_master_summary(master, save_master(args.out, master)), args.json)
     return 0

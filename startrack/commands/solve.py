@@ -8,6 +8,9 @@ Examples::
     startrack solve frame.tiff --fov-deg 11.4 --estimator cog_lut --roi 3 --sigma-psf auto --json -
     startrack solve frame.tiff --fov-deg 11.4 --overlay solved.png
     startrack solve a.tiff b.tiff c.tiff d.tiff --fov-deg 11.4 --calibrate
+    startrack solve frame.tiff --fov-deg 11.4 --wcs frame.wcs.fits --ecsv stars.ecsv
+    startrack solve frame.tiff --fov-deg 11.4 --write-fits solved.fits --fits-table stars.fits
+    startrack solve frame.tiff --fov-deg 11.4 --aberration      # correct annual aberration (epoch needed)
 
 Several frames are solved one by one; ``--calibrate`` then fits one camera
 (focal length, k1, principal point) to all of them
@@ -39,6 +42,9 @@ import numpy as np
 
 from startrack.attitude import calibrate_camera, identify, predict_catalogue, reference_stars
 from startrack.attitude.patterns import DEFAULT_FOV_RANGE, FORMAT_VERSION, cached_pattern_files, pattern_database
+from startrack.attitude.wcs import wcs_fits_bytes
+from startrack.batch import SolveJob
+from startrack.commands.batching import add_batch_options, check_batch_options, run_batch_command
 from startrack.commands.options import (
     SigmaPsfOption,
     Status,
@@ -51,11 +57,15 @@ from startrack.commands.options import (
     show_progress,
     write_json,
 )
-from startrack.commands.paths import check_distinct_inputs, check_input, check_outputs
+from startrack.commands.outputs import add_table_outputs, fits_output, table_outputs, write_table_outputs
+from startrack.commands.paths import check_distinct_inputs, check_input, check_output, check_outputs
 from startrack.errors import ParameterError
 from startrack.io import read_real_frame
 from startrack.pipeline import solve_frame
+from startrack.pipeline.solve import solved_star_table
 from startrack.plots import check_figure_path, overlay, save_figure
+from startrack.sky.aberration import aberration_velocity
+from startrack.table import atomic_write_bytes
 
 __all__ = ["register"]
 
@@ -124,18 +134,35 @@ def register(subparsers) -> None:
                         "point to all of them, one attitude per frame, and print the calibration")
     p.add_argument("--fixed-principal-point", action="store_true",
                    help="with --calibrate: keep the principal point at the frame centre")
+    ab = p.add_argument_group("stellar aberration (default: not corrected, as tetra3 and astrometry.net)")
+    ab.add_argument("--aberration", action="store_true",
+                    help="correct annual aberration (the Earth's velocity at the epoch; up to 20 arcsec): the "
+                         "attitude becomes the camera's orientation; needs an epoch (--epoch or a date in the name)")
+    ab.add_argument("--observer-velocity", default=None, metavar="VX,VY,VZ",
+                    help="correct aberration for this barycentric observer velocity, km/s, ICRS axes (a "
+                         "spacecraft: the Earth's velocity plus its orbital velocity)")
+    wo = p.add_argument_group("world coordinates and tables (one FRAME)")
+    wo.add_argument("--wcs", default=None, metavar="OUT.fits",
+                    help="write the solution's WCS (TAN-SIP, ICRS) as a header-only FITS file, as astrometry.net "
+                         "does; not written for a frame that is not solved")
+    wo.add_argument("--write-fits", default=None, metavar="OUT.fits",
+                    help="write the frame as FITS with the solution's WCS in its header")
+    add_table_outputs(wo, what="the star table with each star's RA/Dec (deg) and catalogue match",
+                      formats=("csv", "ecsv", "fits"))
     add_no_progress(p)
+    add_batch_options(p, what="solve")
     p.set_defaults(func=_cmd_solve)
 
 
 class _LazyDatabase:
     """The pattern database of a run, loaded from the cache or built only when the solver first looks a pattern up.
 
-    The solver reads ``meta`` (catalogue, number of stars) and ``fov_range``
-    before it counts the detections; those are known without the database,
-    so a frame with too few detections never loads or builds it. Any other
-    attribute loads it (:func:`startrack.attitude.patterns.pattern_database`),
-    first saying on stderr, when it has to be built, that this takes a while.
+    The solver calls it (a database function, :func:`startrack.attitude.identify`)
+    only once it has counted enough detections, so a frame with too few never
+    loads or builds it. ``meta`` (catalogue, number of stars) and
+    ``fov_range`` are known without the database; any other attribute loads
+    it (:func:`startrack.attitude.patterns.pattern_database`), first saying on
+    stderr, when it has to be built, that this takes a while.
     """
 
     def __init__(self, stars, fov_range, *, say: bool, tty: bool):
@@ -173,6 +200,9 @@ class _LazyDatabase:
             self._db = pattern_database(self._stars, fov_range=self._fov_range)
             self.meta = self._db.meta
         return self._db
+
+    def __call__(self):
+        return self._load()
 
     def __getattr__(self, name):
         if name.startswith("_"):
@@ -247,6 +277,8 @@ def _solve(rf, epoch, args, database=None):
         background=args.background,
         epoch=epoch,
         saturation=rf.saturation,
+        aberration=True if args.aberration else None,
+        observer_velocity_kms=args.observer_velocity,
         process_kw={"gain_e_per_adu": args.gain},
         elliptical_psf=args.elliptical_psf,
         mag_limit=args.mag_limit,
@@ -273,8 +305,15 @@ def _check_files(args) -> None:
         check_distinct_inputs(args.frames, "FRAME", content=True)
     if args.overlay:
         check_figure_path(args.overlay, "--overlay")
-    check_outputs([("--json", args.json, "solve-json", True), ("--overlay", args.overlay, "figure", False)],
-                  inputs=args.frames)
+    std = [o for o, p in (("--json", args.json), ("--csv", args.csv), ("--ecsv", args.ecsv)) if p == "-"]
+    if len(std) > 1:
+        raise ParameterError(f"{' and '.join(f'`{o} -`' for o in std)} all write to stdout; send all but one to files")
+    outs = [("--json", args.json, "solve-json", True), ("--overlay", args.overlay, "figure", False)]
+    if args.wcs:
+        outs.append(fits_output(args.wcs, "--wcs", "header"))
+    if args.write_fits:
+        outs.append(fits_output(args.write_fits, "--write-fits", "image"))
+    check_outputs(outs + table_outputs(args, formats=("csv", "ecsv", "fits")), inputs=args.frames)
 
 
 def _cmd_solve(args) -> int:
@@ -282,7 +321,14 @@ def _cmd_solve(args) -> int:
         raise ParameterError(f"`--calibrate` needs at least 2 FRAMEs of one camera, got {len(args.frames)}")
     if args.overlay and len(args.frames) > 1:
         raise ParameterError(f"`--overlay` takes one FRAME, got {len(args.frames)}")
+    for opt, value in _single_outputs(args).items():
+        if value is not None and len(args.frames) > 1:
+            raise ParameterError(f"`{opt}` takes one FRAME, got {len(args.frames)}")
+    args.observer_velocity = _velocity(args.observer_velocity)
     _check_options(args)
+    if check_batch_options(args, args.frames, single={"--json": args.json, "--overlay": args.overlay,
+                                                      "--calibrate": args.calibrate, **_single_outputs(args)}):
+        return run_batch_command(args, args.frames, _batch_job(args))
     _check_files(args)
     show = show_progress(args)
     databases: dict = {}
@@ -293,8 +339,13 @@ def _cmd_solve(args) -> int:
             _overlay(rf.data, stars, res, args)
         if args.json:
             write_json(args.json, out)
-        if args.json != "-":
+        _write_outputs(rf, res, stars, args)
+        if args.json != "-" and "-" not in (args.csv, args.ecsv):
             _print(res, rf, stars, args)
+        if not res.solved and (args.wcs or args.write_fits):
+            names = " and ".join(f"`{o}` {p!r}" for o, p in (("--wcs", args.wcs), ("--write-fits", args.write_fits))
+                                 if p)
+            sys.stderr.write(f"startrack solve: {names} not written: the frame is not solved ({res.reason})\n")
         return 0 if res.solved else 1
     results, outs = [], []
     bar = None
@@ -398,6 +449,10 @@ def _print(res, rf, stars, args):
     found = "; found from the star patterns, no --fov-deg given" if args.fov_deg is None else ""
     print(f"FOV       {res.fov_deg:.6f} deg (horizontal{found}), focal length {res.focal_length_px:.2f} px, "
           f"k1 {res.k1:.5f}")
+    if res.velocity_kms is not None:
+        v = np.asarray(res.velocity_kms)
+        print(f"aberration corrected for an observer velocity of {np.linalg.norm(v):.3f} km/s "
+              f"({', '.join(f'{c:.3f}' for c in v)} km/s, ICRS): RA, Dec, roll are the camera's orientation")
     print(f"residual  {res.rms_arcsec:.2f} arcsec RMS; per axis x {res.rms_px[0]:.4f} px, y {res.rms_px[1]:.4f} px")
     print(f"matches   {res.n_matches} of {res.n_predicted} catalogue stars on the frame ({res.n_fit} in the fit), "
           f"false-match probability {res.p_false:.2g}, {res.time_s * 1e3:.0f} ms")
@@ -407,3 +462,53 @@ def _print(res, rf, stars, args):
         print(f"{int(m['det_index'][i]):4d} {int(m['cat_id'][i]):6d} {m['mag'][i]:5.2f} {m['x'][i]:9.3f} "
               f"{m['y'][i]:9.3f} {m['dx_px'][i]:7.3f} {m['dy_px'][i]:7.3f} {m['residual_arcsec'][i]:7.2f}  "
               f"{'yes' if m['inlier'][i] else 'no'}")
+
+
+def _batch_job(args) -> SolveJob:
+    """The job of ``--out DIR``: every frame solved as :func:`_solve` solves one."""
+    settings = dict(estimator=args.estimator, roi=args.roi, sigma_psf=SIGMA_PSF.parse(args.sigma_psf),
+                    threshold=args.threshold, background=args.background, process_kw={"gain_e_per_adu": args.gain},
+                    elliptical_psf=args.elliptical_psf, mag_limit=args.mag_limit, min_matches=args.min_matches,
+                    false_alarm=args.false_alarm)
+    if args.fov_tolerance is not None:
+        settings["fov_tolerance"] = args.fov_tolerance
+    if args.timeout_ms is not None:
+        settings["timeout_ms"] = args.timeout_ms
+    if args.aberration or args.observer_velocity is not None:
+        settings.update(aberration=True if args.aberration else None, observer_velocity_kms=args.observer_velocity)
+    return SolveJob(fov_deg=args.fov_deg, epoch=args.epoch, saturation=args.saturation, settings=settings)
+
+
+def _single_outputs(args) -> dict:
+    """The options that write one file of one frame's solution."""
+    return {"--wcs": args.wcs, "--write-fits": args.write_fits, "--csv": args.csv, "--ecsv": args.ecsv,
+            "--fits-table": args.fits_table}
+
+
+def _velocity(text):
+    """``--observer-velocity VX,VY,VZ`` as three floats (km/s); ParameterError otherwise."""
+    if text is None:
+        return None
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        v = [float(p) for p in parts]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise ParameterError(f"`--observer-velocity` takes three numbers VX,VY,VZ (km/s), got {text!r}")
+    aberration_velocity(None, None, v)  # NaN or faster than light: refused before any work
+    return v
+
+
+def _write_outputs(rf, res, stars, args) -> None:
+    """The WCS, the FITS frame and the star tables of a solved (or not) frame; each checked again, then written."""
+    if res.solved and args.wcs:
+        entry = fits_output(args.wcs, "--wcs", "header")
+        check_output(entry[1], entry[0], entry[2], inputs=args.frames)
+        atomic_write_bytes(args.wcs, wcs_fits_bytes(res))
+    if res.solved and args.write_fits:
+        entry = fits_output(args.write_fits, "--write-fits", "image")
+        check_output(entry[1], entry[0], entry[2], inputs=args.frames)
+        atomic_write_bytes(args.write_fits, wcs_fits_bytes(res, rf.data))
+    if any(p is not None for p in (args.csv, args.ecsv, args.fits_table)):
+        write_table_outputs(args, solved_star_table(stars, res), formats=("csv", "ecsv", "fits"), inputs=args.frames)

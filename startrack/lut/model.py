@@ -1,8 +1,13 @@
-"""The model LUT: an estimator on noise-free ROIs over a fine grid of sub-pixel phases (paper Eqs. 24, 27)."""
+"""The model LUT: an estimator on noise-free ROIs over a fine grid of sub-pixel phases (paper Eqs. 24, 27).
+
+:class:`ResponsePSF` is a PSF seen through a sensor's pixel response
+(:class:`startrack.sensor.PixelResponse`: crosstalk, intra-pixel sensitivity,
+diffusion); ``model_lut(..., response=...)`` builds the LUT for it.
+"""
 
 from __future__ import annotations
 
-__all__ = ["model_lut"]
+__all__ = ["model_lut", "ResponsePSF"]
 
 import numpy as np
 
@@ -11,9 +16,67 @@ from startrack.errors import CalibrationError, ParameterError
 from startrack.limits import array_bytes, check_memory
 from startrack.lut.provenance import estimator_name, provenance, settings_meta
 from startrack.lut.table import Lut, first_not_increasing
-from startrack.psf import PSF
+from startrack.psf import PSF, PixelGaussian
 from startrack.psf.base import positive_number
 from startrack.registry import get_centroider
+from startrack.sensor import PixelResponse, ResponseGaussian
+
+
+class ResponsePSF(PSF):
+    """A PSF collected through a pixel response: the stamps a real sensor records of it.
+
+    Parameters
+    ----------
+    psf : PixelGaussian, PSF, float or (float, float)
+        The optical PSF. A PixelGaussian, or a Gaussian sigma (px) or pair
+        (sigma_x, sigma_y), takes every response effect, integrated exactly
+        (:class:`startrack.sensor.ResponseGaussian`); any other PSF takes
+        crosstalk only (its stamps two pixels larger, convolved with the
+        kernel and cropped).
+    response : PixelResponse
+        Crosstalk, intra-pixel sensitivity and charge diffusion.
+
+    Examples
+    --------
+    >>> from startrack.sensor import PixelResponse
+    >>> p = ResponsePSF(PixelGaussian(0.35), PixelResponse(crosstalk=0.1))
+    >>> round(float(p.stamp([0.0], [0.0], 3)[0, 1, 1]), 4)
+    0.4562
+    """
+
+    def __init__(self, psf, response: PixelResponse):
+        if not isinstance(response, PixelResponse):
+            raise ParameterError(f"`response` must be a startrack.sensor.PixelResponse, got {type(response).__name__}")
+        self.response = response
+        if isinstance(psf, PixelGaussian):
+            psf = psf.sigma
+        if isinstance(psf, PSF):
+            if response.needs_gaussian:
+                raise ParameterError(f"intra-pixel sensitivity and diffusion need a Gaussian PSF (PixelGaussian or a "
+                                     f"sigma), got {type(psf).__name__}")
+            self.base = psf
+            self._g = None
+        else:
+            self._g = ResponseGaussian(psf, response)
+            self.base = None
+
+    def stamp(self, x0, y0, size: int) -> np.ndarray:
+        if self._g is not None:
+            return self._g.stamp(x0, y0, size)
+        size = check_odd_roi("size", size)
+        return self.response.convolve_stamps(self.base.stamp(x0, y0, size + 2))
+
+    def stamp_size(self, fraction: float = 1e-6) -> int:
+        if self._g is not None:
+            return self._g.stamp_size(fraction)
+        return self.base.stamp_size(fraction) + 2
+
+    def describe(self) -> dict:
+        base = {"type": "PixelGaussian", "sigma": list(self._g.sigma)} if self._g is not None else self.base.describe()
+        return {"type": "ResponsePSF", "psf": base, "response": self.response.describe()}
+
+    def __repr__(self):
+        return f"ResponsePSF({self.describe()['psf']}, {self.response!r})"
 
 
 def model_lut(
@@ -25,6 +88,7 @@ def model_lut(
     flux_e: float = 1.0,
     n_y_phases: int = 1,
     half_range: float | None = None,
+    response: PixelResponse | None = None,
     **settings,
 ) -> Lut:
     """LUT from the model: the estimator on noise-free ROIs over a grid of phases (Eq. 24, 27).
@@ -57,6 +121,9 @@ def model_lut(
     half_range : float, optional
         Half width of the node range in pixels; default k/2, the
         whole ROI (``docs/paper_notes.md``, "Conventions").
+    response : PixelResponse, optional
+        The sensor's pixel response (crosstalk, intra-pixel sensitivity,
+        diffusion): the ROIs are those of ``ResponsePSF(psf, response)``.
     **settings
         Settings of a named estimator (``get_centroider(estimator, **settings)``).
 
@@ -93,6 +160,8 @@ def model_lut(
         raise CalibrationError("`psf` is required to build a model LUT")
     if not isinstance(psf, PSF):
         raise ParameterError(f"`psf` must be a startrack.psf.PSF (e.g. PixelGaussian(0.6)), got {psf!r}")
+    if response is not None and not (isinstance(response, PixelResponse) and response.is_ideal):
+        psf = ResponsePSF(psf, response)
     flux_e = positive_number("flux_e", flux_e, "e-")
     n_nodes = check_count("n_nodes", n_nodes, minimum=3)
     n_y = check_count("n_y_phases", n_y_phases, minimum=1)

@@ -1,17 +1,17 @@
 """The frame pipeline: a detector frame in, a star table (pixels, flux, flags, angles) out; solving frames.
 
-==========================  ================================================================  ================
-process_frame, ...frames    the frame pipeline as a sequence of named stages                  ``process``
-PipelineSettings            its settings, checked once                                        ``settings``
-(the stages)                frame checks, background, centres, ROIs, centroids, angles        ``stages``
-(photometry)                flux, peak and SNR columns                                        ``photometry``
-match_to_truth, accuracy    matching to true stars, truth columns, accuracy summary           ``truth``
-STAR_COLUMNS, table_records the star table's columns; rows as JSON records                    ``star_table``
-estimate_sigma              PSF width of a frame; ``sigma_psf="auto"`` (``resolve_sigma``)   ``sigma``
-solve_stars, solve_frame    star table or frame to attitude                                   ``solve``
-measured/blind LUTs         offsets and LUTs from frames and their truth                      ``luts``
-compare_estimators          estimators side by side on the same frames                        ``compare``
-==========================  ================================================================  ================
+============================  ================================================================  ================
+process_frame, ...frames      the frame pipeline as a sequence of named stages                  ``process``
+PipelineSettings              its settings, checked once                                        ``settings``
+(the stages)                  frame checks, background, centres, ROIs, centroids, angles        ``stages``
+(photometry)                  flux, peak and SNR columns                                        ``photometry``
+match_to_truth, accuracy      matching to true stars, truth columns, accuracy summary           ``truth``
+STAR_COLUMNS, table_records   the star table's columns; rows as JSON records                    ``star_table``
+estimate_sigma                PSF width of a frame; ``sigma_psf="auto"`` (``resolve_sigma``)    ``sigma``
+solve_stars, solve_frame      star table or frame to attitude                                   ``solve``
+measured/blind LUTs           offsets and LUTs from frames and their truth                      ``luts``
+compare_estimators            estimators side by side on the same frames                        ``compare``
+============================  ================================================================  ================
 """
 
 from __future__ import annotations

@@ -28,6 +28,8 @@ __all__ = ["process_frame", "process_frames", "run_pipeline"]
 
 from pathlib import Path
 
+import numpy as np
+
 from startrack.errors import ParameterError
 from startrack.io import read_frame
 from startrack.pipeline.settings import PipelineSettings
@@ -67,6 +69,11 @@ def process_frame(
     elliptical_psf: bool = False,
     min_snr: float = 3.5,
     psf_check: bool = True,
+    smear_px=None,
+    dark=None,
+    flat=None,
+    defect_map=None,
+    cosmic_rays=None,
 ) -> Table:
     """Find, centroid and measure every star of a frame.
 
@@ -151,6 +158,45 @@ def process_frame(
         Fit a single PSF to every ROI and flag PSF_MISMATCH where it does not
         fit, the sign of an unresolved close pair (default True; about 2-4 ms
         per frame of 100-200 stars). False skips it.
+    smear_px : (float, float) or "auto", optional
+        The image motion during the exposure, (dx, dy) px, for streaked
+        frames: the search correlates the frame with the expected streak
+        (a matched filter, :func:`startrack.acquire.streaks.find_streaks`;
+        threshold `threshold` x the filtered noise), the ROIs grow to cover
+        the streak and its PSF wings
+        (:func:`startrack.acquire.rois.streak_roi_size`) and are centred on
+        the mid-exposure position, STREAK_CUT flags streaks that
+        leave the frame, and estimators that take ``smear_px`` get it.
+        ``"auto"``: a bank of lengths and directions, its threshold raised
+        for the bank's trials; each star's streak is the best kernel's and
+        the estimators get the median streak. The PSF-shape test and the
+        second-maximum part of BLENDED are off for streaks. Default None:
+        static spots, as without it. ``docs/streaks.md`` has the measured
+        completeness.
+    dark : ndarray (H, W) or MasterDark, optional
+        Master dark (bias + dark signal at the frame's exposure), ADU,
+        subtracted first (:func:`startrack.acquire.calibration.master_dark`
+        makes one from a stack; its hot and telegraphic pixels join
+        `defect_map`). An integer dark must have the frame's dtype.
+    flat : ndarray (H, W) or MasterFlat, optional
+        Relative pixel response (PRNU and vignetting), float, > 0 and finite,
+        divided after the dark (:func:`~startrack.acquire.calibration.master_flat`;
+        its dead and deviant pixels join `defect_map`). With strong
+        vignetting, ``background="local"`` follows the noise that the division
+        raises towards the corners.
+    defect_map : ndarray (H, W) bool, optional
+        Known defect pixels (hot, dead, bad columns): masked like `mask`, but
+        a star whose brightest pixel is one is still found (the search fills
+        them from their neighbours), and every star whose ROI touches one
+        carries DEFECT (and MASKED). Never dropped.
+    cosmic_rays : {None, "reject", "sharpness", "lacosmic"}
+        Single-frame cosmic-ray rejection before the search
+        (:mod:`startrack.acquire.cosmics`): "reject" (= "sharpness", the
+        measured default) masks pixels sharper than any star of radius
+        0.8 `sigma_psf` (0.4 px when `sigma_psf` is None or "auto");
+        "lacosmic" runs L.A.Cosmic through the optional astroscrappy. Stars
+        whose ROI touches a rejected pixel carry COSMIC_RAY (and MASKED).
+        ``docs/robustness.md`` has the measurements. Default None: off.
 
     Returns
     -------
@@ -171,7 +217,8 @@ def process_frame(
         - ``roi_x``, ``roi_y``: the ROI centre pixel (the maximum, or the
           pixel holding the prediction);
         - ``flags``: :class:`~startrack.flags.Flag` bits (EDGE, SATURATED,
-          MASKED, HOT_PIXEL, BLENDED, LOW_SNR, estimator bits, UNMATCHED);
+          MASKED, HOT_PIXEL, BLENDED, LOW_SNR, DEFECT, COSMIC_RAY, estimator
+          bits, UNMATCHED);
         - tracking: ``pred_index``, the row of `predicted`;
         - camera: ``phi_x``, ``phi_y`` (rad), ``ux``, ``uy``, ``uz``;
         - truth: ``truth_id`` (-1 unmatched), ``truth_x``, ``truth_y``,
@@ -214,7 +261,8 @@ def process_frame(
         saturation=saturation, estimator_settings=estimator_settings, search_radius=search_radius,
         edge_margin=edge_margin, match_radius=match_radius, hot_fraction=hot_fraction,
         background_options=background_options, elliptical_psf=elliptical_psf, min_snr=min_snr,
-        psf_check=psf_check,
+        psf_check=psf_check, smear_px=smear_px, dark=dark, flat=flat, defect_map=defect_map,
+        cosmic_rays=cosmic_rays,
     )
     return run_pipeline(frame, settings, predicted=predicted, truth=truth, mask=mask)
 
@@ -240,7 +288,11 @@ def run_pipeline(frame, settings: PipelineSettings, *, predicted=None, truth=Non
     found = find_stars(frame, settings, predicted=predicted, mask=mask, clock=clock)
     if found.empty:
         found.meta["timings_ms"] = clock.timings()
-        return empty_star_table(settings, truth, found.meta)
+        empty = empty_star_table(settings, truth, found.meta)
+        if settings.smear_px is not None:  # the streak columns, as on a frame with stars
+            for c in ("smear_dx", "smear_dy", "streak_snr"):
+                empty[c] = np.zeros(0)
+        return empty
     sigma = _psf_width(found, settings, clock)
     cols = measure_stars(found, settings, sigma, clock)
     with clock.stage("angles"):

@@ -11,6 +11,9 @@ import numpy as np
 
 from startrack._validate import check_count, check_nonnegative, check_odd_roi, check_positive, check_sigma_psf
 from startrack.acquire import global_background, local_background
+from startrack.acquire.calibration import calibration_inputs
+from startrack.acquire.cosmics import COSMIC_METHODS
+from startrack.acquire.streaks import check_smear
 from startrack.camera import Camera
 from startrack.errors import ParameterError, ShapeError, StartrackError
 from startrack.limits import check_memory
@@ -128,6 +131,22 @@ class PipelineSettings:
         Fit a single PSF to every ROI and flag PSF_MISMATCH where it does not
         fit (an unresolved close pair; default True). It costs about 2-4 ms
         per frame of 100-200 stars; False skips it (``docs/blending.md``).
+    dark, flat : ndarray (H, W), MasterDark / MasterFlat, or None
+        Master dark (ADU) subtracted and relative response (> 0) divided
+        before anything else (:func:`startrack.acquire.calibration.calibrate_frame`);
+        checked once here (finite; a flat > 0).
+    defect_map : ndarray (H, W) bool or None
+        Known defect pixels, masked; stored with the defects of a
+        MasterDark / MasterFlat given as `dark` / `flat` added.
+    cosmic_rays : None, "reject", "sharpness" or "lacosmic"
+        Single-frame cosmic-ray rejection (:mod:`startrack.acquire.cosmics`);
+        "reject" is the default method, "sharpness".
+    smear_px : None, (float, float) or "auto"
+        The image motion during the exposure (dx, dy), px: the search runs a
+        matched filter along that streak and the ROIs cover it
+        (``docs/streaks.md``); "auto" searches a bank of lengths and
+        directions (acquisition only); None (default): static spots. Stored
+        as a tuple of floats.
 
     Raises
     ------
@@ -157,6 +176,11 @@ class PipelineSettings:
     elliptical_psf: bool = False
     min_snr: float = 3.5
     psf_check: bool = True
+    smear_px: object = None
+    dark: object = None
+    flat: object = None
+    defect_map: object = None
+    cosmic_rays: object = None
 
     def __post_init__(self):
         _choice("mode", self.mode, MODES)
@@ -207,6 +231,8 @@ class PipelineSettings:
         if not isinstance(self.psf_check, (bool, np.bool_)):
             raise ParameterError(f"`psf_check` must be True or False, got {self.psf_check!r}")
         self._set("psf_check", bool(self.psf_check))
+        self._check_smear()
+        self._check_calibration()
         hot = _number("hot_fraction", self.hot_fraction, "a number in [0, 1]")
         if not 0.0 <= hot <= 1.0:
             raise ParameterError(f"`hot_fraction` must be a number in [0, 1], got {self.hot_fraction!r}")
@@ -222,6 +248,32 @@ class PipelineSettings:
                     f"`background_options` has unknown key(s) {unknown} for background={self.background!r}; "
                     f"allowed: {list(allowed)}"
                 )
+
+    def _check_calibration(self):
+        """dark, flat, defect_map checked once (arrays; `defect_map` gains the masters' defects), cosmic_rays."""
+        dark, flat, defects = calibration_inputs(self.dark, self.flat, self.defect_map)
+        self._set("dark", dark)
+        self._set("flat", flat)
+        self._set("defect_map", defects)
+        allowed = (None, "reject", *COSMIC_METHODS)
+        if not (self.cosmic_rays is None or (isinstance(self.cosmic_rays, str) and self.cosmic_rays in allowed)):
+            raise ParameterError(f"`cosmic_rays` must be one of {list(allowed)}, got {self.cosmic_rays!r}")
+        if self.cosmic_rays == "reject":
+            self._set("cosmic_rays", COSMIC_METHODS[0])
+
+    def _check_smear(self):
+        """`smear_px`: None, "auto" (acquisition only) or a finite pair, stored as a tuple of floats."""
+        if self.smear_px is None:
+            return
+        if isinstance(self.smear_px, str):
+            if self.smear_px != "auto":
+                raise ParameterError(f"`smear_px` must be None, 'auto' or a pair (dx, dy) of numbers (px), "
+                                     f"got {self.smear_px!r}")
+            if self.mode != "acquisition":
+                raise ParameterError("`smear_px`='auto' needs the maximum search (mode='acquisition'); in "
+                                     f"mode={self.mode!r} pass the streak vector (dx, dy) in px")
+            return
+        self._set("smear_px", check_smear(self.smear_px))
 
     def _set(self, name, value):
         object.__setattr__(self, name, value)
@@ -253,4 +305,17 @@ class PipelineSettings:
             "threshold": self.threshold,
             "shape": tuple(shape),
             "gain_e_per_adu": self.gain_e_per_adu,
+            **self._calibration_meta(shape),
         }
+
+    def _calibration_meta(self, shape) -> dict:
+        """ShapeError unless the dark, flat and defect map have the frame's shape; their part of the meta."""
+        maps = {k: getattr(self, k) for k in ("dark", "flat", "defect_map") if getattr(self, k) is not None}
+        for k, v in maps.items():
+            if v.shape != tuple(shape):
+                raise ShapeError(f"`{k}` has shape {v.shape}, the frame has {tuple(shape)}: calibration maps must be "
+                                 "made for the frame's sensor and binning")
+        if not maps and self.cosmic_rays is None:
+            return {}
+        return {"dark": "dark" in maps, "flat": "flat" in maps, "cosmic_rays": self.cosmic_rays,
+                "n_defect_pixels": int(np.count_nonzero(self.defect_map)) if "defect_map" in maps else 0}

@@ -5,7 +5,9 @@
 2. :func:`measure_background`: background and noise, global or local
    (:mod:`startrack.acquire`), NaN/inf and masked pixels left out;
 3. :func:`find_centres`: the maximum search (acquisition) or the pixels that
-   hold predicted positions (tracking);
+   hold predicted positions (tracking); with ``smear_px``, the search runs on
+   the frame filtered along the expected streak
+   (:func:`startrack.acquire.streaks.find_streaks`) and the ROIs grow to hold it;
 4. :func:`cut_rois`: the ``(n, k, k)`` ROI batch in electrons above
    background and its mask, with the EDGE, SATURATED, HOT_PIXEL and BLENDED flags;
 5. :func:`centroid_rois`: any registered estimator on the batch
@@ -61,6 +63,8 @@ from startrack.acquire import (
     threshold_level,
     tracking_centres,
 )
+from startrack.acquire.calibration import calibrate_frame, flat_noise_scale
+from startrack.acquire.cosmics import fill_from_neighbours, find_cosmic_rays
 from startrack.acquire.quality import (
     blend_reach,
     frame_psf_sigma,
@@ -69,13 +73,17 @@ from startrack.acquire.quality import (
     psf_residual_flags,
     secondary_peak_flags,
 )
+from startrack.acquire.rois import streak_cut_flags, streak_roi_size
+from startrack.acquire.streaks import DEFAULT_FILTER_SIGMA_PX, check_smear, find_streaks, roi_matched_snr
 from startrack.centroid import estimate_with_flags
 from startrack.errors import FrameError, ParameterError, ShapeError
 from startrack.flags import Flag
 from startrack.io import to_grey
+from startrack.limits import check_memory
 from startrack.pipeline.estimators import make_estimator, resolve_lut, round_sigma
 from startrack.pipeline.photometry import photometry
 from startrack.pipeline.star_table import empty_star_table, star_table
+from startrack.registry import offer_settings
 from startrack.table import Table
 
 log = logging.getLogger(__name__)
@@ -124,6 +132,18 @@ class Detections:
         Tracking: the row of the prediction each ROI belongs to.
     noise_e, read_noise_e : float
         Background noise and the noise offered to the estimators, e- RMS.
+    smear : ndarray of float64 (n, 2) or None
+        With ``smear_px``: each ROI's streak vector (dx, dy), px.
+    streak_snr : ndarray of float64 (n,) or None
+        With ``smear_px`` in acquisition: the matched-filter SNR of each detection.
+    roi_size : int
+        ROI side the later stages cut (0: ``settings.roi``; larger for streaks).
+    raw : ndarray (H, W) or None
+        With a dark or flat: the frame before correction (`frame` is the
+        corrected one), for the saturation test.
+    defects, cosmics : ndarray of bool (H, W) or None
+        Known defect pixels (``defect_map``) and rejected cosmic-ray pixels;
+        both are in `bad` too.
     """
 
     frame: np.ndarray
@@ -137,6 +157,12 @@ class Detections:
     pred_index: np.ndarray | None = None
     noise_e: float = float("nan")
     read_noise_e: float = float("nan")
+    smear: np.ndarray | None = None
+    streak_snr: np.ndarray | None = None
+    roi_size: int = 0
+    raw: np.ndarray | None = None
+    defects: np.ndarray | None = None
+    cosmics: np.ndarray | None = None
 
 
 @dataclass
@@ -255,11 +281,13 @@ def measure_background(frame, settings, bad):
     return estimate_background(frame, settings.background, mask=bad, **(settings.background_options or {}))
 
 
-def find_centres(frame, background, bad, level, settings, predicted):
+def find_centres(frame, background, bad, level, settings, predicted, fill=None):
     """ROI centre pixels: maxima above `level` (acquisition) or the pixels holding `predicted` (tracking).
 
     For the search, bad pixels take the background level (in a copy; the
-    frame is never written).
+    frame is never written), and `fill` pixels (known defects, cosmic-ray
+    hits) the mean of their other neighbours, so that a star whose brightest
+    pixel is one keeps a maximum beside it.
 
     Returns
     -------
@@ -275,6 +303,8 @@ def find_centres(frame, background, bad, level, settings, predicted):
         search = as_search_frame(frame, copy=True)
         level_bg = background.level
         search[bad] = level_bg if np.ndim(level_bg) == 0 else np.asarray(level_bg)[bad]
+        if fill is not None and fill.any():
+            search = fill_from_neighbours(search, fill)
     peaks = find_maxima(search, level, radius=settings.search_radius, edge_margin=settings.edge_margin)
     return peaks.x, peaks.y, None
 
@@ -312,9 +342,15 @@ def find_stars(frame, settings, *, predicted=None, mask=None, clock=None) -> Det
     mask = check_mask(mask, frame.shape)
     saturation = default_saturation(orig_dtype) if settings.saturation is None else settings.saturation
     meta["saturation_adu"] = saturation
+    raw, defects = None, settings.defect_map
+    if settings.dark is not None or settings.flat is not None:
+        with clock.stage("calibration"):
+            raw, frame = frame, calibrate_frame(frame, dark=settings.dark, flat=settings.flat, content=False)
 
     with clock.stage("background"):
         bad = bad_pixels(frame, mask)
+        if defects is not None:
+            bad = defects if bad is None else (bad | defects)
         bg = measure_background(frame, settings, bad)
     noise_e = bg.noise * settings.gain_e_per_adu
     meta.update({"noise_adu": float(bg.noise), "noise_e": float(noise_e),
@@ -323,17 +359,82 @@ def find_stars(frame, settings, *, predicted=None, mask=None, clock=None) -> Det
     if not np.isfinite(bg.noise) or not np.all(np.isfinite(meta["background_adu"])):
         log.info("frame has no usable pixels: empty star table")
         return Detections(frame, meta)
+    cosmics = None
+    if settings.cosmic_rays is not None:
+        with clock.stage("cosmic_rays"):
+            cosmics = _cosmic_rays(frame, bg, bad, settings, meta)
+        bad = cosmics if bad is None else (bad | cosmics)
     read_noise_e = settings.read_noise_e if settings.read_noise_e is not None else float(noise_e)
     meta["read_noise_e"] = read_noise_e
     meta["sigma_psf"] = settings.sigma_psf
 
     with clock.stage("search"):
         level = threshold_level(bg, settings.threshold)
+        if settings.flat is not None:  # the division raises the noise where the response is low: k sigmas everywhere
+            scale = flat_noise_scale(settings.flat, meta["background_adu"] * settings.gain_e_per_adu, noise_e)
+            level = level + np.float32(settings.threshold * bg.noise) * (scale - np.float32(1))
         meta["threshold_adu"] = typical(level)
-        x, y, pred_index = find_centres(frame, bg, bad, level, settings, predicted)
+        streaks = None
+        if settings.smear_px is not None:
+            streaks = _find_streak_centres(frame, bg, bad, settings, predicted, meta)
+            x, y, pred_index = streaks[:3]
+        else:
+            fill = defects if cosmics is None else (cosmics if defects is None else defects | cosmics)
+            x, y, pred_index = find_centres(frame, bg, bad, level, settings, predicted, fill=fill)
     meta["n_candidates"] = int(len(x))
-    return Detections(frame, meta, empty=len(x) == 0, bad=bad, background=bg, saturation=saturation, x=x, y=y,
-                      pred_index=pred_index, noise_e=noise_e, read_noise_e=read_noise_e)
+    found = Detections(frame, meta, empty=len(x) == 0, bad=bad, background=bg, saturation=saturation, x=x, y=y,
+                       pred_index=pred_index, noise_e=noise_e, read_noise_e=read_noise_e, raw=raw, defects=defects,
+                       cosmics=cosmics)
+    if streaks is not None:
+        found.smear, found.streak_snr = streaks[3], streaks[4]
+        found.roi_size = streak_roi_size(settings.roi, found.smear, _filter_sigma(settings))
+        # the ROI stage holds a few (n, k, k) float64 batches of these ROIs
+        check_memory(f"{len(x)} streak ROIs of side {found.roi_size} px (`smear_px`={settings.smear_px!r})",
+                     4 * 8 * len(x) * found.roi_size**2, hint="a shorter streak (`smear_px`) or a higher `threshold`")
+    return found
+
+
+def _cosmic_rays(frame, bg, bad, settings, meta):
+    """The pixels rejected as cosmic-ray hits (:func:`startrack.acquire.cosmics.find_cosmic_rays`); counts in meta."""
+    sigma = None if isinstance(settings.sigma_psf, str) else settings.sigma_psf
+    options = {"gain_e_per_adu": settings.gain_e_per_adu, "sigma_psf": sigma, "mask": bad}
+    hits = find_cosmic_rays(frame, bg.level, float(bg.noise), method=settings.cosmic_rays, **options)
+    meta.update({"n_cosmic_pixels": hits.info["n_pixels"], "n_cosmic_hits": hits.info["n_hits"]})
+    return hits.mask
+
+
+def _find_streak_centres(frame, bg, bad, settings, predicted, meta):
+    """With ``smear_px``: matched-filter detections (acquisition) or the predicted pixels (tracking).
+
+    Returns x, y, pred_index, the (n, 2) streak vectors and the filtered SNR
+    (None in tracking); records the streak search in `meta`.
+    """
+    sigma = None if isinstance(settings.sigma_psf, str) else settings.sigma_psf
+    if settings.mode == "tracking":
+        smear = check_smear(settings.smear_px, frame.shape)
+        x, y = tracking_centres(predicted)
+        meta["smear_px"] = smear
+        return x, y, np.arange(len(x)), np.tile(np.asarray(smear, float), (len(x), 1)), None
+    found = find_streaks(frame, bg.level, settings.threshold, smear_px=settings.smear_px, sigma_psf=sigma, bad=bad,
+                         noise_map=bg.noise_map, radius=settings.search_radius, edge_margin=settings.edge_margin)
+    auto = isinstance(settings.smear_px, str)
+    meta.update({"streak_threshold": found.threshold, "n_streak_filters": found.n_filters,
+                 "smear_px": _median_smear(found.smear) if auto else settings.smear_px})
+    return found.x, found.y, None, found.smear, found.snr
+
+
+def _filter_sigma(settings):
+    """The PSF radius the streak stages assume before "auto" is fitted: as set, else the filter's default, px."""
+    return DEFAULT_FILTER_SIGMA_PX if settings.sigma_psf is None or isinstance(settings.sigma_psf, str) \
+        else settings.sigma_psf
+
+
+def _median_smear(smear):
+    """The frame's streak vector from the detections' (sign-folded to dx >= 0): their median, px (None if none)."""
+    if len(smear) == 0:
+        return None
+    s = np.where((smear[:, :1] < 0) | ((smear[:, :1] == 0) & (smear[:, 1:] < 0)), -smear, smear)
+    return (float(np.median(s[:, 0])), float(np.median(s[:, 1])))
 
 
 # -- stages 4 and 5: ROIs and centroids -----------------------------------------------------------
@@ -350,7 +451,7 @@ def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     ROI. Pixels off the frame and bad pixels go
     into the batch's mask; the centroid stage flags MASKED from it.
     """
-    cx, cy, roi, bg, bad = found.x, found.y, settings.roi, found.background, found.bad
+    cx, cy, roi, bg, bad = found.x, found.y, found.roi_size or settings.roi, found.background, found.bad
     rois_adu, outside, _, flags = extract_rois(found.frame, cx, cy, roi)
     if np.ndim(bg.level) == 0:
         rois_e = rois_adu.astype(np.float64)
@@ -362,10 +463,20 @@ def cut_rois(found: Detections, settings, sigma_psf=None) -> RoiBatch:
     roi_mask = outside
     if bad is not None:
         roi_mask = roi_mask | extract_rois(bad, cx, cy, roi)[0]
-    flags = flags | saturation_flags(rois_adu, found.saturation, outside)
+    flags = flags | saturation_flags(rois_adu if found.raw is None else extract_rois(found.raw, cx, cy, roi)[0],
+                                     found.saturation, outside)
+    for known, bit in ((found.defects, Flag.DEFECT), (found.cosmics, Flag.COSMIC_RAY)):
+        if known is not None:
+            flags = flags | np.where(extract_rois(known, cx, cy, roi)[0].any(axis=(1, 2)), int(bit), 0)
     kept = ~roi_mask & np.isfinite(rois_e)
     rois_k = np.where(kept, rois_e, np.nan) if not kept.all() else rois_e
     flags = flags | hot_pixel_flags(rois_k, settings.hot_fraction)
+    if found.smear is not None:  # streaks: the static-PSF shape and second-maximum tests do not apply
+        wing = 2.0 * float(np.max(_filter_sigma(settings) if sigma_psf is None else sigma_psf))
+        flags = flags | streak_cut_flags(cx, cy, found.smear, found.frame.shape, roi, margin_px=wing)
+        if settings.mode == "acquisition":
+            flags = flags | neighbour_flags(cx, cy, blend_reach(roi, sigma_psf))
+        return RoiBatch(rois_e, roi_mask, kept, flags)
     if settings.mode == "acquisition":
         flags = flags | _second_source_flags(found, settings, sigma_psf)
     if not settings.psf_check:
@@ -439,17 +550,24 @@ def measure_stars(found: Detections, settings, sigma_psf, clock=None) -> dict:
     clock = StageClock() if clock is None else clock
     with clock.stage("rois"):
         batch = cut_rois(found, settings, sigma_psf)
+    roi = found.roi_size or settings.roi
     with clock.stage("centroid"):
         lut = resolve_lut(settings.lut, round_sigma(sigma_psf))
-        est = make_estimator(settings.estimator, sigma_psf=sigma_psf, roi=settings.roi,
-                             read_noise_e=found.read_noise_e, lut=lut, extra=settings.estimator_settings)
+        extra = settings.estimator_settings
+        smear = found.meta.get("smear_px")
+        if found.smear is not None and smear is not None and isinstance(settings.estimator, str):
+            # estimators that model the streak get its vector (the user's estimator_settings win)
+            extra = {**offer_settings(settings.estimator, {"smear_px": tuple(smear)}), **(extra or {})}
+        est = make_estimator(settings.estimator, sigma_psf=sigma_psf, roi=roi,
+                             read_noise_e=found.read_noise_e, lut=lut, extra=extra)
         off, eflags = centroid_rois(est, batch)
         flags = batch.flags | eflags
         x = found.x + off[:, 0]
         y = found.y + off[:, 1]
     with clock.stage("photometry"):
-        phot = photometry(batch.rois_e, batch.kept, off, flags, found.noise_e, sigma_psf, settings.roi)
-        flags = flags | low_snr_flags(phot["core_snr"], settings.min_snr)
+        phot = photometry(batch.rois_e, batch.kept, off, flags, found.noise_e, sigma_psf, roi)
+        significance = phot["core_snr"] if found.smear is None else _streak_snr(found, batch, sigma_psf)
+        flags = flags | low_snr_flags(significance, settings.min_snr)
     cols = {
         "x": x,
         "y": y,
@@ -463,7 +581,19 @@ def measure_stars(found: Detections, settings, sigma_psf, clock=None) -> dict:
     }
     if found.pred_index is not None:
         cols["pred_index"] = found.pred_index
+    if found.smear is not None:
+        cols.update(smear_dx=found.smear[:, 0].copy(), smear_dy=found.smear[:, 1].copy(),
+                    streak_snr=_streak_snr(found, batch, sigma_psf))
     return cols
+
+
+def _streak_snr(found: Detections, batch: RoiBatch, sigma_psf):
+    """Matched-filter SNR of each streak: the search's (acquisition) or measured on its ROI (tracking)."""
+    if found.streak_snr is not None:
+        return found.streak_snr
+    sigma = None if isinstance(sigma_psf, str) else sigma_psf
+    return roi_matched_snr(batch.rois_e, batch.kept, tuple(found.smear[0]) if len(found.smear) else (0.0, 0.0),
+                           sigma, found.noise_e)
 
 
 # -- stage 7: angles ----------------------------------------------------------------------------

@@ -23,9 +23,17 @@ TRUTH_COLUMNS = ("truth_id", "truth_x", "truth_y", "truth_flux_e", "err_x", "err
 
 
 def check_truth(truth):
-    """`truth` as a Table with columns ``x`` and ``y`` (None stays None); ParameterError names missing columns."""
+    """`truth` as a Table with columns ``x`` and ``y`` (None stays None); ParameterError names missing columns.
+
+    An astropy ``Table`` / ``QTable`` (quantities in pixels, electrons, ...) or a
+    pandas ``DataFrame`` is converted (:meth:`startrack.table.Table.from_astropy`).
+    """
     if truth is None:
         return None
+    if not isinstance(truth, Table) and type(truth).__module__.startswith("astropy.table"):
+        truth = Table.from_astropy(truth)  # an astropy Table or QTable: quantities converted to px, e-, rad
+    elif not isinstance(truth, Table) and type(truth).__module__.startswith("pandas"):
+        truth = Table.from_pandas(truth)
     if not isinstance(truth, Table):
         try:
             truth = Table(dict(truth))

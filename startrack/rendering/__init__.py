@@ -16,7 +16,10 @@ psf_from_dict       re-exported from :mod:`startrack.psf`                       
 ==================  ===========================================================  ============
 
 The truth table's columns and flags are described in
-:mod:`startrack.rendering.frame`.
+:mod:`startrack.rendering.frame`. Moving stars (``render(..., smear_px=...)``
+for uniform streaks, ``render_sky(..., trajectory=..., exposure=...)`` for a
+turning camera with a global or rolling shutter) are integrated along their
+paths by :mod:`startrack.rendering.streaks`.
 """
 
 from __future__ import annotations

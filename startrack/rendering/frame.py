@@ -16,6 +16,16 @@ when the centre is on the frame but the stamp is cut by the edge,
 ``SATURATED`` when a pixel of the 3 x 3 around the star's centre pixel is at
 or above the detector's saturation level), and ``mag`` (and ``ra``, ``dec``
 for sky fields) where known.
+
+Moving stars (``smear_px`` or ``paths``): the PSF is integrated along each
+star's path during the exposure (:mod:`startrack.rendering.streaks`, better
+than 1e-4 relative per pixel against a brute-force time integral). Their
+truth adds ``dx``, ``dy`` (px, the streak: position at the end of the star's
+exposure minus the start) and ``t_mid_s`` (s, the star's mid-exposure time;
+its row's with a rolling shutter); ``x``, ``y`` are the positions at
+``t_mid_s``. ``STREAK_CUT`` marks a streak whose path leaves the frame area
+(the truth keeps its full length), ``PARTLY_OUTSIDE`` a streak whose light is
+cut by the edge, ``SATURATED`` a saturated pixel near any point of the streak.
 """
 
 from __future__ import annotations
@@ -24,13 +34,16 @@ __all__ = ["mean_signal", "render", "render_memory", "check_render_memory"]
 
 import numpy as np
 
-from startrack._validate import check_frame_shape
+from startrack._validate import as_real, check_finite, check_frame_shape
 from startrack.detector import Detector
-from startrack.errors import ParameterError
+from startrack.errors import ParameterError, ShapeError
 from startrack.flags import Flag
 from startrack.limits import array_bytes, check_memory
-from startrack.psf import PSF
+from startrack.motion import Exposure, LinearPaths, StarPaths
+from startrack.psf import PSF, PixelGaussian, smear_nodes
 from startrack.rendering.stars import as_generator, check_stars
+from startrack.rendering.streaks import streak_memory, streak_signal
+from startrack.sensor import Sensor
 from startrack.table import Table
 
 
@@ -61,7 +74,7 @@ _BYTES_PER_STAMP_PIXEL = 56
 _BYTES_PER_STAR = 400
 
 
-def render_memory(n_stars: int, shape, k: int) -> int:
+def render_memory(n_stars: int, shape, k: int, *, n_nodes=None, rolling: bool = False) -> int:
     """Estimated peak bytes of :func:`render` for `n_stars` stars on a frame of `shape` with k x k stamps.
 
     Parameters
@@ -72,16 +85,26 @@ def render_memory(n_stars: int, shape, k: int) -> int:
         Frame shape (H, W), pixels.
     k : int
         Stamp size, pixels (``psf.stamp_size()`` by default).
+    n_nodes : int, optional
+        Smeared stars: the time-quadrature nodes of all streaks (about
+        ``5 * ceil(length_px / 0.5)`` per star); each node is a k x k stamp.
+    rolling : bool
+        Rolling shutter (k PSF evaluations per node).
 
     Returns
     -------
     int
         Bytes: 48 per frame pixel + 56 per stamp pixel + 400 per star (an
-        upper bound within a factor of about 2 of the measured peak).
+        upper bound within a factor of about 2 of the measured peak); with
+        `n_nodes`, plus :func:`~startrack.rendering.streaks.streak_memory`
+        (160 per node, one chunk of node stamps, 16 per frame pixel).
     """
     h, w = shape
-    return (array_bytes(h, w, itemsize=_BYTES_PER_PIXEL) + array_bytes(n_stars, k, k, itemsize=_BYTES_PER_STAMP_PIXEL)
-            + array_bytes(n_stars, itemsize=_BYTES_PER_STAR))
+    static = (array_bytes(h, w, itemsize=_BYTES_PER_PIXEL) + array_bytes(n_stars, k, k, itemsize=_BYTES_PER_STAMP_PIXEL)
+              + array_bytes(n_stars, itemsize=_BYTES_PER_STAR))
+    if n_nodes is None:
+        return static
+    return static + streak_memory(n_nodes, shape, k, rolling=rolling)
 
 
 def _check_render_memory(n_stars, shape, k):
@@ -92,7 +115,7 @@ def _check_render_memory(n_stars, shape, k):
     )
 
 
-def check_render_memory(n_stars, shape, psf: PSF, stamp_size=None) -> None:
+def check_render_memory(n_stars, shape, psf: PSF, stamp_size=None, *, smear_length_px: float = 0.0) -> None:
     """ParameterError when rendering `n_stars` stars of `psf` on a frame of `shape` would exceed the memory limit.
 
     :func:`render` checks this itself; callers that build the star table
@@ -110,6 +133,8 @@ def check_render_memory(n_stars, shape, psf: PSF, stamp_size=None) -> None:
         Its ``stamp_size()`` is the default stamp.
     stamp_size : int, optional
         Odd stamp size k.
+    smear_length_px : float
+        Longest streak, px (0: static stars); counts its quadrature nodes.
     """
     h, w = check_frame_shape("shape", shape)
     if not isinstance(psf, PSF):
@@ -120,10 +145,17 @@ def check_render_memory(n_stars, shape, psf: PSF, stamp_size=None) -> None:
     except (TypeError, ValueError, OverflowError):
         ok = False
     if ok:
-        _check_render_memory(n, (h, w), _stamp_size(psf, stamp_size, (h, w)))
+        k = _stamp_size(psf, stamp_size, (h, w))
+        _check_render_memory(n, (h, w), k)
+        length = float(smear_length_px)
+        if length > 0 and np.isfinite(length):
+            nodes = n * len(smear_nodes(length)[0])
+            check_memory(f"smearing {n} star(s) over {nodes} quadrature nodes with {k}x{k} stamps",
+                         render_memory(n, (h, w), k, n_nodes=nodes),
+                         hint="use shorter streaks (lower rate or exposure), fewer stars or a smaller `stamp_size`")
 
 
-def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
+def mean_signal(stars, psf: PSF, shape, *, stamp_size=None, smear_px=None, paths=None):
     """Mean star electrons per pixel (H, W) float64, and per-star flux on the frame and flags.
 
     Parameters
@@ -136,6 +168,8 @@ def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
         Frame shape (H, W), pixels.
     stamp_size : int, optional
         Odd stamp size k; default ``psf.stamp_size()``.
+    smear_px, paths
+        Moving stars, as for :func:`render`.
 
     Returns
     -------
@@ -151,6 +185,11 @@ def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
     k = _stamp_size(psf, stamp_size, (h, w))
     n = len(stars)
     _check_render_memory(n, (h, w), k)
+    motion = _motion(stars, smear_px, paths, (h, w), None)
+    if motion is not None:
+        img, flux_frame, flags, _, _ = streak_signal(motion, stars["flux_e"], psf, (h, w), k,
+                                                     base_bytes=render_memory(n, (h, w), k))
+        return img, flux_frame, flags
     x = np.asarray(stars["x"], dtype=float)
     y = np.asarray(stars["y"], dtype=float)
     flux = np.asarray(stars["flux_e"], dtype=float)
@@ -180,7 +219,8 @@ def mean_signal(stars, psf: PSF, shape, *, stamp_size=None):
     return img.reshape(h, w), flux_frame, flags
 
 
-def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *, stamp_size=None):
+def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *, stamp_size=None, sensor=None,
+           smear_px=None, paths=None):
     """Render a star table through a PSF and a detector.
 
     Parameters
@@ -203,6 +243,27 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     stamp_size : int, optional
         Odd stamp size k; default ``psf.stamp_size()``. Light outside the
         stamp is not rendered (``flux_frame_e`` in the truth says how much was).
+        Smeared stars use this stamp at each time node along the streak.
+    smear_px : (dx, dy) or (n, 2) array, optional
+        Uniform image motion during the exposure, px (end minus start of the
+        exposure), one vector for every star or one per star; the stars'
+        ``x``, ``y`` are then their mid-exposure positions. The PSF is
+        integrated along each streak (:mod:`startrack.rendering.streaks`).
+    paths : startrack.motion.StarPaths, optional
+        General motion (a trajectory seen through a camera, rolling
+        shutter: :class:`~startrack.motion.SkyPaths`); its mid-exposure
+        positions must be the stars' ``x``, ``y`` (within 1e-6 px).
+        :func:`render_sky` builds it from a trajectory. Not with `smear_px`.
+    sensor : Sensor, optional
+        Real-sensor effects (:class:`~startrack.sensor.Sensor`: pixel
+        response, defects, non-uniformity, stray light, cosmic rays). None or
+        an ideal sensor: the frame is exactly the one without. Otherwise the
+        truth's meta holds ``sensor`` (its description) and
+        ``sensor_events`` (a Table of the defects and this frame's hits), and
+        ``flags`` gains ``DEFECT`` / ``COSMIC_RAY`` for stars whose 3 x 3
+        touches one. Intra-pixel sensitivity and diffusion need a
+        PixelGaussian PSF. Telegraph states and hits are drawn from `rng`
+        (with ``noise=False``: the expected frame, no hits).
 
     Returns
     -------
@@ -216,7 +277,13 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
         Non-finite positions, negative or NaN fluxes, a stamp larger than the
         frame, missing columns, an `rng` that is not an int, a Generator or
         None, or a request whose estimated memory (:func:`render_memory`)
-        exceeds the limit of :mod:`startrack.limits`.
+        exceeds the limit of :mod:`startrack.limits` (smeared stars: with
+        their quadrature nodes); a NaN or infinite `smear_px`, a streak
+        longer than the frame (|dx| >= W or |dy| >= H), both `smear_px` and
+        `paths`, or `paths` whose mid-exposure positions are not the table's.
+    ShapeError
+        A `smear_px` that is neither (dx, dy) nor (n, 2), or `paths` for
+        another number of stars.
     """
     if not isinstance(detector, Detector):
         raise ParameterError(f"`detector` must be a Detector, got {type(detector).__name__}")
@@ -226,7 +293,9 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     if not isinstance(noise, (bool, np.bool_, int, np.integer)):
         raise ParameterError(f"`noise` must be True or False, got {noise!r} ({type(noise).__name__})")
     gen = as_generator("rng", rng) if noise else None
-    signal, flux_frame, flags = mean_signal(stars, psf, detector.shape, stamp_size=stamp_size)
+    sensor = _check_sensor(sensor, psf, detector)
+    stamp_psf = sensor.collection_psf(psf.sigma) if sensor is not None and sensor.response.needs_gaussian else psf
+    signal, flux_frame, flags, motion_cols, probe = _signal(stars, stamp_psf, detector, stamp_size, smear_px, paths)
     cols = {"id": stars["id"] if "id" in stars else np.arange(len(stars))}
     cols["x"] = np.asarray(stars["x"], dtype=float)
     cols["y"] = np.asarray(stars["y"], dtype=float)
@@ -235,32 +304,114 @@ def render(stars, psf: PSF, detector: Detector, rng=None, noise: bool = True, *,
     for extra in ("mag", "ra", "dec"):
         if extra in stars:
             cols[extra] = stars[extra]
+    if motion_cols is not None:
+        cols.update(motion_cols)
     cols["flags"] = flags
     truth = Table(cols, {"psf": psf.describe(), "detector": detector.describe()})
     mean = signal + detector.mean_background_e()  # finite and >= 0 by construction: no re-validation
+    if sensor is not None:
+        sf = sensor.expose(signal, background_e=detector.background_e, dark_current_e_s=detector.dark_current_e_s,
+                           exposure_s=detector.exposure_s, rng=gen)
+        mean = sf.mean_e
+        flags = flags | sf.star_flags(cols["x"], cols["y"])
+        truth.meta.update(sensor=sensor.describe(), sensor_events=sf.events)
     if noise:
         frame = detector.record(mean, gen)
         level = detector.saturation_adu
     else:
         frame = mean
         level = (detector.saturation_adu - detector.offset_adu) * detector.gain_e_per_adu
-    truth["flags"] = flags | _saturated(frame, level, stars, detector.shape)
+    truth["flags"] = flags | _saturated(frame, level, stars, detector.shape, probe)
     return frame, truth
 
 
-def _saturated(frame, level, stars, shape):
-    """SATURATED bit for stars with a pixel >= `level` in the 3 x 3 pixels around their centre pixel."""
+def _check_sensor(sensor, psf, detector):
+    """The sensor to apply (None when ideal); ParameterError for a wrong type or a PSF it cannot take."""
+    if sensor is None:
+        return None
+    if not isinstance(sensor, Sensor):
+        raise ParameterError(f"`sensor` must be a startrack.sensor.Sensor or None, got {type(sensor).__name__}")
+    if sensor.is_ideal:
+        return None
+    sensor.check_shape(detector.shape)
+    if sensor.response.needs_gaussian and not isinstance(psf, PixelGaussian):
+        raise ParameterError(f"intra-pixel sensitivity and charge diffusion need a PixelGaussian PSF, got "
+                             f"{type(psf).__name__}; use crosstalk only, or a PixelGaussian")
+    return sensor
+
+
+def _saturated(frame, level, stars, shape, probe=None):
+    """SATURATED bit for stars with a pixel >= `level` in the 3 x 3 pixels around their centre pixel.
+
+    `probe` (owner, ix, iy): centre pixels along smeared stars' streaks, checked instead.
+    """
     n = len(stars)
     out = np.zeros(n, np.int64)
     if n == 0 or not np.isfinite(level):
         return out
     h, w = shape
-    ix = np.floor(np.asarray(stars["x"], float) + 0.5).astype(np.int64)
-    iy = np.floor(np.asarray(stars["y"], float) + 0.5).astype(np.int64)
+    if probe is not None:
+        owner, ix, iy = probe
+    else:
+        owner = None
+        ix = np.floor(np.asarray(stars["x"], float) + 0.5).astype(np.int64)
+        iy = np.floor(np.asarray(stars["y"], float) + 0.5).astype(np.int64)
     off = np.array([-1, 0, 1])
     rows = iy[:, None, None] + off[None, :, None]
     cols = ix[:, None, None] + off[None, None, :]
     inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
     vals = np.where(inside, frame[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], -np.inf)
-    out[(vals >= level).any(axis=(1, 2))] = int(Flag.SATURATED)
+    hit = (vals >= level).any(axis=(1, 2))
+    if owner is not None:
+        hit = np.bincount(owner[hit], minlength=n) > 0
+    out[hit] = int(Flag.SATURATED)
     return out
+
+
+def _motion(stars, smear_px, paths, shape, detector):
+    """The StarPaths of a render (None for static stars), checked against the star table."""
+    if smear_px is None and paths is None:
+        return None
+    if smear_px is not None and paths is not None:
+        raise ParameterError("give `smear_px` (uniform streaks) or `paths` (general motion), not both")
+    n = len(stars)
+    xy = np.column_stack([np.asarray(stars["x"], float), np.asarray(stars["y"], float)]).reshape(n, 2)
+    if paths is not None:
+        if not isinstance(paths, StarPaths):
+            raise ParameterError(f"`paths` must be a startrack.motion.StarPaths, got {type(paths).__name__}")
+        if paths.n != n:
+            raise ShapeError(f"`paths` describes {paths.n} star(s), the star table has {n}")
+        _, mid = paths.mid_exposure(shape[0])
+        off = np.abs(mid - xy)
+        bad = ~(off <= 1e-6).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ParameterError(f"`paths` puts star {i} at {mid[i].tolist()} px at mid-exposure, the star table at "
+                                 f"{xy[i].tolist()}: the table's x, y must be the mid-exposure positions")
+        return paths
+    arr = as_real("smear_px", smear_px)
+    if arr.shape == (2,):
+        dx, dy = arr[0], arr[1]
+    elif arr.shape == (n, 2):
+        dx, dy = arr[:, 0], arr[:, 1]
+    else:
+        raise ShapeError(f"`smear_px` must be (dx, dy) px or an array of shape ({n}, 2), got shape {arr.shape}")
+    check_finite("smear_px", arr)
+    exposure = None if detector is None else Exposure(detector.exposure_s)
+    return LinearPaths(xy[:, 0], xy[:, 1], dx, dy, exposure)
+
+
+def _signal(stars, psf, detector, stamp_size, smear_px, paths):
+    """Mean star image, flux on the frame, flags, truth columns of moving stars and the saturation probe."""
+    shape = detector.shape
+    motion = _motion(stars, smear_px, paths, shape, detector)
+    if motion is None:
+        signal, flux_frame, flags = mean_signal(stars, psf, shape, stamp_size=stamp_size)
+        return signal, flux_frame, flags, None, None
+    k = _stamp_size(psf, stamp_size, shape)
+    n = len(stars)
+    _check_render_memory(n, shape, k)
+    signal, flux_frame, flags, streaks, probe = streak_signal(motion, stars["flux_e"], psf, shape, k,
+                                                              base_bytes=render_memory(n, shape, k))
+    cols = {"dx": streaks["dx"], "dy": streaks["dy"], "t_mid_s": streaks["t_mid_s"]}
+    return signal, flux_frame, flags, cols, probe

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from startrack.centroid import streak_roi_size
 from startrack.errors import StudyError
 from startrack.limits import array_bytes, check_memory
 from startrack.rendering.stars import MAX_FLUX_E
@@ -84,8 +85,10 @@ class EstimatorSpec:
         Name in :data:`startrack.centroid.CENTROIDERS`.
     settings : dict
         Keyword settings. A string value starting with ``=`` is an expression
-        of the cell (``sigma_psf``, ``n_photons``, ``roi``, ``read_noise_e``),
-        e.g. ``{"sigma_w": "=sqrt(2)*sigma_psf"}``. Settings the estimator
+        of the cell (``sigma_psf``, ``n_photons``, ``roi``, ``read_noise_e``,
+        and ``smear_dx``, ``smear_dy``, the streak vector in px), e.g.
+        ``{"sigma_w": "=sqrt(2)*sigma_psf"}``; a list of them gives a list,
+        e.g. ``{"smear_px": ["=smear_dx", "=smear_dy"]}``. Settings the estimator
         takes among sigma_psf, roi and read_noise_e are filled in from the
         cell unless given.
     label : str, optional
@@ -187,6 +190,21 @@ class StudyConfig:
         Frame (H, W) of the frame scenario, px (ignored otherwise).
     frame_stars : int
         Stars per frame of the frame scenario (ignored otherwise).
+    smear_px : float
+        Length of the streak every star leaves, px (the image motion during
+        the exposure; >= 0, default 0: static spots). The patches then hold
+        the smeared spot of :func:`startrack.theory.smeared_spot`, the truth
+        is the mid-exposure position and the x error is measured as before
+        (along the streak for `smear_angle_deg` = 0). Estimators learn the
+        streak through the settings expressions ``smear_dx`` and ``smear_dy``
+        (e.g. ``{"smear_px": ["=smear_dx", "=smear_dy"]}``); none is told it
+        unasked. Not with the frame scenario. ROIs must hold the streak
+        (:func:`startrack.centroid.streak_roi_size`). A sweep over lengths is
+        one study per length (the random streams depend only on the seed and
+        the (sigma_psf, Np, s_eta) group, so every length sees the same
+        positions and noise).
+    smear_angle_deg : float
+        Direction of the streak from the +x axis towards +y, degrees (default 0).
 
     Raises
     ------
@@ -209,6 +227,8 @@ class StudyConfig:
     search_radius: int = 3
     frame_shape: tuple = (128, 128)
     frame_stars: int = 16
+    smear_px: float = 0.0
+    smear_angle_deg: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
@@ -252,6 +272,26 @@ class StudyConfig:
         if isinstance(fst, bool) or not isinstance(fst, (int, np.integer)) or fst < 1:
             raise StudyError(f"`frame_stars` must be an integer >= 1, got {fst!r}")
         object.__setattr__(self, "frame_stars", int(fst))
+        for name in ("smear_px", "smear_angle_deg"):
+            v = getattr(self, name)
+            try:
+                ok = np.ndim(v) == 0 and np.asarray(v).dtype.kind in "biuf" and not isinstance(v, bool)
+                ok = ok and bool(np.isfinite(v)) and (name != "smear_px" or v >= 0)
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                allowed = "a finite streak length >= 0 px" if name == "smear_px" else "a finite angle in degrees"
+                raise StudyError(f"`{name}` must be {allowed}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.smear_px > 0 and self.scenario == "frame":
+            raise StudyError("`smear_px` > 0 needs the tracking or acquisition scenario, not 'frame'")
+        if self.smear_px > 0:  # the largest ROI (the rendered patch) must hold the streak and 2 sigma_psf beyond
+            need = streak_roi_size(self.smear_vector(), max(self.sigma_psf), n_sigma=2.0)
+            if max(self.roi) < need:
+                raise StudyError(
+                    f"`roi` up to {max(self.roi)} px cannot hold a streak of `smear_px`={self.smear_px:g} px at "
+                    f"{self.smear_angle_deg:g} deg (sigma_psf {max(self.sigma_psf):g} px): the largest ROI must be "
+                    f">= {need} px")
         self._check_memory()
 
     # -- size ---------------------------------------------------------------
@@ -314,7 +354,15 @@ class StudyConfig:
         if self.scenario == "frame":  # only then part of the configuration (and its hash)
             d["frame_shape"] = list(self.frame_shape)
             d["frame_stars"] = self.frame_stars
+        if self.smear_px > 0:  # only then: static studies keep their hash
+            d["smear_px"] = self.smear_px
+            d["smear_angle_deg"] = self.smear_angle_deg
         return d
+
+    def smear_vector(self) -> tuple:
+        """The streak vector (dx, dy) px of :attr:`smear_px` and :attr:`smear_angle_deg`."""
+        a = math.radians(self.smear_angle_deg)
+        return (self.smear_px * math.cos(a), self.smear_px * math.sin(a))
 
     @classmethod
     def from_dict(cls, d: dict) -> StudyConfig:

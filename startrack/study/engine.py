@@ -40,9 +40,10 @@ from startrack.pipeline import process_frame
 from startrack.psf import PixelGaussian
 from startrack.registry import CENTROIDERS, get_centroider, offer_settings
 from startrack.rendering import random_stars, render
+from startrack.theory import smeared_spot
 
-#: Names a settings expression may use (values of the cell).
-CELL_NAMES = ("sigma_psf", "n_photons", "roi", "read_noise_e")
+#: Names a settings expression may use (values of the cell; smear_dx, smear_dy: the streak vector, px).
+CELL_NAMES = ("sigma_psf", "n_photons", "roi", "read_noise_e", "smear_dx", "smear_dy")
 
 _OPS = {
     ast.Add: operator.add,
@@ -99,15 +100,19 @@ def resolve_settings(name: str, settings: dict, cell: dict) -> dict:
     """The estimator's settings for one cell.
 
     String values starting with ``=`` are expressions of the cell
-    (:func:`eval_setting`). Settings the estimator's factory accepts among
-    ``sigma_psf``, ``roi`` and ``read_noise_e`` (:func:`startrack.registry.offer_settings`)
+    (:func:`eval_setting`), and so are such strings inside a list value
+    (e.g. ``["=smear_dx", "=smear_dy"]``). Settings the estimator's factory
+    accepts among ``sigma_psf``, ``roi`` and ``read_noise_e`` (:func:`startrack.registry.offer_settings`)
     are filled in from the cell when the user did not give them (the estimator
     is told the true PSF radius, ROI size and read noise of the cell, as in the
     paper).
     """
+    def value(v):
+        return eval_setting(v, cell) if isinstance(v, str) and v.startswith("=") else v
+
     out = {}
     for k, v in settings.items():
-        out[k] = eval_setting(v, cell) if isinstance(v, str) and v.startswith("=") else v
+        out[k] = [value(x) for x in v] if isinstance(v, (list, tuple)) else value(v)
     known = {k: cell[k] for k in ("sigma_psf", "roi", "read_noise_e") if k not in out}
     out.update(offer_settings(name, known))
     return out
@@ -142,12 +147,14 @@ def check_estimators(cfg) -> dict:
                 raise StudyError(f"estimator {spec.label!r}: {exc}") from None
         reasons = []
         n_cells = 0
+        sdx, sdy = _smear_of(cfg.to_dict())
         for rn in cfg.read_noise_e:
             for nph in cfg.n_photons:
                 for k in cfg.roi:
                     for s in cfg.sigma_psf:
                         n_cells += 1
-                        cell = {"sigma_psf": s, "n_photons": nph, "roi": k, "read_noise_e": rn}
+                        cell = {"sigma_psf": s, "n_photons": nph, "roi": k, "read_noise_e": rn,
+                                "smear_dx": sdx, "smear_dy": sdy}
                         est, reason = build_estimator(spec.name, spec.settings, cell)
                         if est is None:
                             refused[(spec.label, k, s, nph, rn)] = reason
@@ -174,8 +181,15 @@ def block_rng(seed: int, group: tuple, block: int) -> np.random.Generator:
     return np.random.default_rng(ss)
 
 
+def _smear_of(cfg: dict) -> tuple:
+    """The streak vector (dx, dy) px of a canonical configuration (0, 0 for static studies)."""
+    length = float(cfg.get("smear_px", 0.0))
+    a = math.radians(float(cfg.get("smear_angle_deg", 0.0)))
+    return (length * math.cos(a), length * math.sin(a)) if length > 0 else (0.0, 0.0)
+
+
 def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e: float,
-                 kmax: int, search_radius: int, n: int, rng):
+                 kmax: int, search_radius: int, n: int, rng, smear_px=None):
     """Render `n` noisy patches and, for acquisition, find the maximum pixel.
 
     Parameters
@@ -189,6 +203,11 @@ def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e
         PSF radius (px), total photo-electrons Np, pixel noise s_eta (e-).
     kmax : int
         Largest ROI size; the patch is ``kmax + 2 m`` px wide (m the search radius).
+    smear_px : (float, float), optional
+        Streak vector (dx, dy) px: the patches hold the smeared spot
+        (:func:`startrack.theory.smeared_spot`) whose mid-exposure position
+        is (u, v). None or (0, 0): the static spot (the same random numbers
+        are drawn either way).
 
     Returns
     -------
@@ -204,10 +223,13 @@ def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e
     p = kmax + 2 * m
     u = rng.uniform(-0.5, 0.5, n)
     v = rng.uniform(-0.5, 0.5, n)
-    psf = PixelGaussian(sigma_psf)
-    fx = psf.profile_1d(u, p)
-    fy = psf.profile_1d(v, p)
-    lam = n_photons * (fy[:, :, None] * fx[:, None, :])
+    if smear_px is not None and (smear_px[0] != 0 or smear_px[1] != 0):
+        lam = n_photons * smeared_spot(u, v, smear_px, p, sigma_psf, deriv=False)
+    else:
+        psf = PixelGaussian(sigma_psf)
+        fx = psf.profile_1d(u, p)
+        fy = psf.profile_1d(v, p)
+        lam = n_photons * (fy[:, :, None] * fx[:, None, :])
     img = rng.poisson(lam).astype(np.float64)
     if read_noise_e > 0:
         img += read_noise_e * rng.standard_normal(lam.shape)
@@ -269,12 +291,15 @@ def run_task(cfg: dict, task: dict) -> dict:
     rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
     rois_sizes = cfg["roi"]
     kmax = max(rois_sizes)
-    img, u, v, dx, dy = render_block(cfg["scenario"], sigma, n_ph, rn, kmax, cfg["search_radius"], task["n"], rng)
-    tx = u - dx  # true centre relative to the chosen ROI centre pixel, px
+    smear = _smear_of(cfg)
+    img, u, v, dx, dy = render_block(cfg["scenario"], sigma, n_ph, rn, kmax, cfg["search_radius"], task["n"], rng,
+                                     smear_px=smear)
+    tx = u - dx  # true (mid-exposure) centre relative to the chosen ROI centre pixel, px
     out = {"offsets": offset_counts(dx, dy), "cells": {}}
     for k in rois_sizes:
         rois = extract_rois(img, dx, dy, k)
-        cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn}
+        cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn,
+                "smear_dx": smear[0], "smear_dy": smear[1]}
         for spec in cfg["estimators"]:
             est, reason = build_estimator(spec["name"], spec["settings"], cell)
             key = f"{spec['label']}|{k}"
@@ -319,7 +344,8 @@ def run_frame_task(cfg: dict, task: dict) -> dict:
         stars = random_stars(nst, shape, (n_ph, n_ph), rng, margin=kmax + 3, min_separation=2 * kmax + 2)
         frame, truth = render(stars, psf, det, rng)
         for k in cfg["roi"]:
-            cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn}
+            cell = {"sigma_psf": sigma, "n_photons": n_ph, "roi": k, "read_noise_e": rn, "smear_dx": 0.0,
+                    "smear_dy": 0.0}
             for spec in cfg["estimators"]:
                 key = f"{spec['label']}|{k}"
                 est, reason = build_estimator(spec["name"], spec["settings"], cell)

@@ -45,6 +45,8 @@ snr, detection_threshold   Eq. 29 and Sec. 3.1                          ``detect
 fisher_matrix              per-pixel Fisher information (Winick 1986)   ``fisher``
 crlb                       Cramer-Rao bound on x                        ``fisher``
 optimum_sigma, Optimum     the sigma_psf minimising crlb/sigma_psf      ``optimum``
+smeared_spot               mean and derivatives of a streaked spot      ``smear``
+smeared_crlb               CRLB along / across a streak                 ``smear``
 =========================  ==========================================  ==============
 """
 
@@ -62,6 +64,7 @@ from startrack.theory.noise import (
     sigma_res,
 )
 from startrack.theory.optimum import Optimum, optimum_sigma
+from startrack.theory.smear import check_smear_px, smeared_crlb, smeared_spot, streak_directions
 from startrack.theory.systematic import (
     f_cut,
     min_monotonic_sigma,
@@ -96,4 +99,8 @@ __all__ = [
     "crlb",
     "optimum_sigma",
     "Optimum",
+    "smeared_spot",
+    "smeared_crlb",
+    "check_smear_px",
+    "streak_directions",
 ]

@@ -137,7 +137,7 @@ def test_entry_point_factory_with_settings_and_flags_is_loaded(monkeypatch):
 def test_accepted_settings_of_the_built_in_estimators():
     from startrack.registry import accepted_settings
 
-    mle_settings = frozenset({"sigma_psf", "read_noise_e", "background", "tol", "max_iter"})
+    mle_settings = frozenset({"sigma_psf", "read_noise_e", "background", "tol", "max_iter", "smear_px"})
     assert accepted_settings("mle") == (mle_settings, False)
     assert accepted_settings("cog") == (frozenset(), False)  # a plain estimator function takes none
     assert accepted_settings(CENTROIDERS["lsq"]) == accepted_settings("lsq")

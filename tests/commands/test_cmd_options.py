@@ -91,7 +91,7 @@ def test_write_json_to_file_and_stdout(tmp_path, capsys):
 
 def test_every_command_is_registered(capsys):
     names = [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
-    assert names == ["demo", "process", "render", "solve", "calibrate", "database", "study", "theory"]
+    assert names == ["demo", "process", "render", "solve", "calibrate", "database", "study", "theory", "sequence"]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--help"])
     text = capsys.readouterr().out

@@ -1,0 +1,64 @@
+"""``startrack sequence render`` and ``startrack sequence track``."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from startrack.cli import main
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli") / "seq"
+    rc = main(["sequence", "render", "--ra-deg", "84", "--dec-deg", "-5", "--roll-deg", "30", "--rate-deg-s", "0",
+               "0.5", "0", "--frames", "6", "--fps", "10", "--exposure-s", "0.05", "--fov-deg", "11.4", "--shape",
+               "768", "1024", "--seed", "2", "--out", str(d)])
+    assert rc == 0
+    return d
+
+
+def test_render_then_track_json_and_csv(rendered, tmp_path, capsys):
+    capsys.readouterr()
+    out_csv = tmp_path / "track.csv"
+    rc = main(["sequence", "track", str(rendered), "--fov-deg", "11.4", "--json", "-", "--csv", str(out_csv)])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    frames = doc["frames"]
+    assert len(frames) == 6 and all(f["solved"] for f in frames)
+    assert [f["mode"] for f in frames][:2] == ["lost_in_space", "lost_in_space"]
+    assert frames[3]["mode"] == "tracking"
+    for key in ("frame", "t_s", "q", "rate_deg_s", "sigma_cross_arcsec", "sigma_roll_arcsec", "n_stars", "time_ms",
+                "err_cross_arcsec", "err_roll_arcsec", "err_rate_deg_s"):
+        assert key in frames[3]
+    assert frames[0]["rate_deg_s"] == [None, None, None]  # JSON null, not a made-up rate
+    assert abs(frames[5]["rate_deg_s"][1] - 0.5) < 0.02
+    s = doc["summary"]
+    assert s["n_false_attitudes"] == 0 and s["fraction_tracked"] > 0.5 and "mean_nees" in s
+    with out_csv.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 6 and rows[3]["mode"] == "tracking" and float(rows[3]["err_cross_arcsec"]) < 20
+
+
+def test_track_files_need_fps(rendered, capsys):
+    files = sorted(str(p) for p in rendered.glob("frame_*.png"))
+    assert main(["sequence", "track", *files[:3], "--fov-deg", "11.4"]) == 2
+    assert "fps" in capsys.readouterr().err
+    assert main(["sequence", "track", *files[:3], "--fov-deg", "11.4", "--fps", "10", "--json", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["frames"]) == 3 and "err_cross_arcsec" not in doc["frames"][0]
+
+
+def test_track_refuses_to_overwrite_a_frame(rendered, capsys):
+    frame = str(rendered / "frame_0000.png")
+    assert main(["sequence", "track", str(rendered), "--fov-deg", "11.4", "--csv", frame]) == 2
+    assert "input" in capsys.readouterr().err
+
+
+def test_render_bad_exposure(tmp_path, capsys):
+    rc = main(["sequence", "render", "--ra-deg", "0", "--dec-deg", "0", "--frames", "2", "--fps", "10",
+               "--exposure-s", "0.5", "--out", str(tmp_path / "s")])
+    assert rc == 2 and "frame interval" in capsys.readouterr().err
+    assert not (tmp_path / "s" / "sequence.json").exists()
