@@ -15,8 +15,8 @@ the docs name) and measures, without handling and with it:
   within 60 arcsec of the true boresight) on catalogue fields (BSC5 to V
   6.5) seen at random attitudes with the same sensor.
 
-Handling: ``dark`` (a master dark of 12 dark frames of the same sensor:
-subtraction and its hot/telegraphic pixels masked), ``flat`` (a master
+Handling: ``dark`` (a master dark of 12 dark frames of the same sensor,
+gain 1 e-/ADU given: subtraction and its hot/telegraphic pixels masked), ``flat`` (a master
 flat of 12 uniformly lit frames of 20000 e-), ``cosmic_rays="reject"`` (the PSF-sharpness
 test of :mod:`startrack.acquire.cosmics`), or ``background="local"`` for
 stray light; the clean condition runs all of the first three, to show they
@@ -106,7 +106,7 @@ def masters(sensor, want, seed):
     psf = PixelGaussian(SIGMA)
     if want.get("dark") or want.get("flat"):
         darks = [render(empty, psf, detector(0.0), rng=rngs[i], sensor=sensor)[0] for i in range(STACK)]
-        out["dark"] = master_dark(darks)
+        out["dark"] = master_dark(darks, gain_e_per_adu=1.0)
     if want.get("flat"):
         flats = [render(empty, psf, detector(FLAT_E), rng=rngs[STACK + i], sensor=sensor)[0] for i in range(STACK)]
         out["flat"] = master_flat(flats, dark=out["dark"])

@@ -349,10 +349,9 @@ def master_dark(frames, *, method: str = "clipped_mean", clip_sigma: float = 4.0
         a few frames may fail to show. A hot pixel fainter than that adds
         less noise after subtraction than the read noise and is left in.
     gain_e_per_adu : float, optional
-        Electrons per ADU for the level test; default: estimated from the
-        stack, the median of (level - median level) / (variance - typical
-        variance) over its noisy pixels that are also `hot_sigma` x the noise
-        above the median level (at least 5 of them; else no level test).
+        Electrons per ADU for the level test (default None: no level test).
+        It is not estimated from the stack: the noisiest bright pixels of a
+        stack are mostly telegraphic, whose variance is not shot noise.
 
     Returns
     -------
@@ -376,12 +375,6 @@ def master_dark(frames, *, method: str = "clipped_mean", clip_sigma: float = 4.0
     noise = max(info["temporal_noise_adu"], 1e-12)
     noisy = std > factor * noise
     gain = None if gain_e_per_adu is None else _sigma("gain_e_per_adu", gain_e_per_adu)
-    bright = noisy & (level - centre > hot_sigma * noise)  # hot for certain: their excess noise is shot noise
-    if gain is None and np.count_nonzero(bright) >= 5:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = (level[bright] - centre) / (std[bright].astype(np.float64) ** 2 - noise**2)
-        g = g[np.isfinite(g) & (g > 0)]
-        gain = float(np.median(g)) if g.size >= 5 else None
     hot = noisy
     if gain is not None:
         hot = hot | (level - centre > (factor**2 - 1) * noise**2 * gain)

@@ -23,8 +23,9 @@ Method (:func:`identify`)
    once). Survivors are verified against the whole field: every catalogue
    star predicted on the frame is matched to the nearest detection within
    `match_radius_px` (a close double is one catalogue entry,
-   :meth:`startrack.attitude.ReferenceStars.blend`), the attitude re-solved
-   on every match, and two false-match probabilities computed, with the four
+   :meth:`startrack.attitude.ReferenceStars.blend`), and two false-match
+   probabilities computed (when they fail, once more after re-solving the
+   attitude on every match, with enough matches the focal length too), with the four
    pattern stars left out (true by construction) and the number of
    candidates generated so far, over every trial field of view, as a
    Bonferroni factor: the global one
@@ -33,8 +34,10 @@ Method (:func:`identify`)
    (:func:`startrack.attitude.local_false_match_probability`), which a
    cluster of stars cannot fool. Both must be below `false_alarm` and at
    least `min_matches` stars must match.
-5. The accepted hypothesis is refined by :func:`startrack.attitude.track`
-   (focal length and k1); the refined solution must pass the local test
+5. The accepted hypothesis is refined as :func:`startrack.attitude.track`
+   refines (its predict-match-fit rounds, focal length and k1, the first
+   round being the match just tested; with other `track` options by `track`
+   itself); the refined solution must pass the local test
    again and have an RMS residual below `max_rms_px` (chance matches spread
    over the whole match radius; real ones sit within the centroid noise).
    Otherwise the search goes on.
@@ -376,10 +379,13 @@ def identify(xy, shape, fov_deg=None, *, lens: Camera | None = None, stars: Refe
                   "stars in the field, or a wrong field of view")
     else:
         k, npred, pf, why = search.best
-        reason = (f"no attitude hypothesis passed ({n_hyp} tested, {fov_text}): the best matched {k} of {npred} "
-                  f"predicted catalogue stars (V <= {stars.mag_limit:g}), false-match probability {pf:.3g}{why}; "
-                  f"needed >= {min_matches} matches and probability <= {false_alarm:g}. Too few catalogue stars "
-                  "in the field, or a wrong field of view")
+        head = (f"no attitude hypothesis passed ({n_hyp} tested, {fov_text}): the best matched {k} of {npred} "
+                f"predicted catalogue stars (V <= {stars.mag_limit:g}), false-match probability {pf:.3g}")
+        if "max_rms_px" in why:
+            reason = f"{head}, rejected for its {why[2:-1] if why.startswith(' (') else why.strip()}"
+        else:
+            reason = (f"{head}{why}; needed >= {min_matches} matches and probability <= {false_alarm:g}. Too few "
+                      "catalogue stars in the field, or a wrong field of view")
     return not_solved(reason, **base, n_hypotheses=n_hyp, time_s=time.perf_counter() - t0)
 
 
@@ -598,10 +604,11 @@ class _Search:
         rms = float(np.hypot(*res.rms_px))
         pf_local = self._local_p(rows_f, pred_f, pi_f, dj_f, fixed_rows, n_trials, r_f)
         if rms > self.max_rms or pf_local > self.false_alarm:
-            why = (f"RMS residual {rms:.3g} px above `max_rms_px`={self.max_rms:g} (chance matches)"
+            why = (f"RMS residual {rms:.3g} px above `max_rms_px`={self.max_rms:g}: chance matches, or centroids "
+                   "noisier than that; streaked stars want a smear-aware estimator such as `mle` with `smear_px`"
                    if rms > self.max_rms else f"local false-match probability {pf_local:.3g}")
             log.debug("refined hypothesis rejected: %s", why)
-            if (res.n_matches, -1.0) > (self.best[0], -self.best[2]):
+            if res.n_matches >= self.best[0]:  # the best hypothesis so far failed here: say why
                 self.best = (res.n_matches, res.n_predicted, max(pf_local, res.p_false), f" ({why})")
             return None
         return res

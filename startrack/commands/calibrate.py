@@ -343,7 +343,9 @@ def _register_masters(sub) -> None:
                    help="dark frames (PNG, TIFF, FITS) of the star frames' exposure, gain and temperature (3 or more)")
     _add_combine(d)
     d.add_argument("--hot-sigma", type=float, default=5.0, metavar="K",
-                   help="hot pixel: master level above the median by K robust sigmas (default 5)")
+                   help="telegraphic pixel: second-highest value K sigmas above its median (default 5)")
+    d.add_argument("--gain", type=float, default=None, metavar="E_PER_ADU",
+                   help="electrons per ADU: also mask pixels whose dark level implies a high shot noise")
     _add_master_out(d)
     d.set_defaults(func=_cmd_dark)
 
@@ -407,7 +409,8 @@ def _master_summary(master, paths) -> dict:
 def _cmd_dark(args) -> int:
     _check_master_out(args, args.frames)
     stack = _read_stack(args)
-    master = master_dark(stack, method=args.method, clip_sigma=args.clip_sigma, hot_sigma=args.hot_sigma)
+    master = master_dark(stack, method=args.method, clip_sigma=args.clip_sigma, hot_sigma=args.hot_sigma,
+                         gain_e_per_adu=args.gain)
     _print(_master_summary(master, save_master(args.out, master)), args.json)
     return 0
 

@@ -14,10 +14,8 @@ No science here: everything comes from :mod:`startrack.sequence`.
 
 from __future__ import annotations
 
-__all__ = ["register"]
+__all__ = ["register", "frame_table", "TABLE_FORMATS", "CSV_COLUMNS"]
 
-import csv
-import io
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +33,17 @@ from startrack.commands.options import (
     count,
     show_progress,
     write_json,
-    write_output,
 )
+from startrack.commands.outputs import TABLE_OPTIONS, add_table_outputs, table_outputs, write_table_outputs
 from startrack.commands.paths import check_out_dir, check_outputs
 from startrack.errors import ParameterError
 from startrack.io import FRAME_SUFFIXES
 from startrack.motion import Trajectory
 from startrack.sequence import Tracker, read_sequence, render_sequence, track_sequence
-from startrack.table import to_jsonable
+from startrack.table import Table, to_jsonable
+
+#: table formats of ``sequence track`` (its own ``--json`` holds the frames and the summary)
+TABLE_FORMATS = ("csv", "ecsv", "fits")
 
 #: per-frame columns of ``--csv`` (the JSON ``frames`` records hold the same and the covariance and notes)
 CSV_COLUMNS = ("frame", "file", "t_s", "mode", "solved", "reason", "ra_deg", "dec_deg", "roll_deg", "qw", "qx",
@@ -112,7 +113,7 @@ def register(subparsers) -> None:
                         "(default the sidecar's; none: static spots)")
     t.add_argument("--static", action="store_true", help="measure every star as a static spot (no smeared model)")
     add_json_file(t, help="write the frames and the summary as JSON ('-' = stdout)")
-    t.add_argument("--csv", default=None, metavar="FILE", help="write the per-frame table as CSV ('-' = stdout)")
+    add_table_outputs(t, what="the per-frame table", formats=TABLE_FORMATS)
     add_no_progress(t)
     t.set_defaults(func=_cmd_track)
 
@@ -142,7 +143,8 @@ def _cmd_track(args) -> int:
         raise ParameterError("give one sequence folder, or frame files: not several folders or a mix")
     seq = read_sequence(src, fps=args.fps)
     inputs = [str(p) for p in seq.paths]
-    check_outputs([("--json", args.json, "json", True), ("--csv", args.csv, "text", True)], inputs=inputs)
+    check_outputs([("--json", args.json, "json", True)]
+                  + table_outputs(args, formats=TABLE_FORMATS, csv_kind="text"), inputs=inputs)
     sigma = args.sigma_psf
     if sigma is None:
         sigma = (seq.sidecar.get("psf") or {}).get("sigma_psf", 0.7)
@@ -154,11 +156,10 @@ def _cmd_track(args) -> int:
                       saturation=sat, min_stars=args.min_stars, exposure_s=exposure_s,
                       smear_aware=not args.static)
     records, summary = track_sequence(tracker, seq, progress=show_progress(args))
-    if args.csv:
-        write_output(args.csv, _csv(records))
+    write_table_outputs(args, frame_table(records), formats=TABLE_FORMATS, inputs=inputs, csv_kind="text")
     if args.json:
         write_json(args.json, to_jsonable({"frames": records, "summary": summary}, nonfinite="null"))
-    if not args.json and not args.csv:
+    if not args.json and not any(getattr(args, o[1], None) for o in TABLE_OPTIONS.values()):
         for r in records:
             state = "solved" if r["solved"] else r["reason"]
             print(f"{r['frame']:5d} {r['t_s']:9.3f} s  {r['mode']:13s} {r['n_stars']:3d} stars  "
@@ -167,14 +168,28 @@ def _cmd_track(args) -> int:
     return 0
 
 
-def _csv(records) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
+def frame_table(records) -> Table:
+    """The per-frame records of :func:`startrack.sequence.track_sequence` as a :class:`~startrack.table.Table`.
+
+    One row per frame, the columns of :data:`CSV_COLUMNS` (the quaternion and
+    the rate split into components; a missing or non-finite value is NaN in
+    float columns, "" in text columns).
+    """
+    rows = []
     for r in records:
         row = dict(r)
         row["qw"], row["qx"], row["qy"], row["qz"] = r["q"]
         row["wx_deg_s"], row["wy_deg_s"], row["wz_deg_s"] = r["rate_deg_s"]
-        w.writerow(["" if row.get(c) is None or (isinstance(row.get(c), float) and not np.isfinite(row[c]))
-                    else row.get(c, "") for c in CSV_COLUMNS])
-    return buf.getvalue()
+        rows.append(row)
+    cols = {}
+    for c in CSV_COLUMNS:
+        vals = [row.get(c) for row in rows]
+        if c in ("file", "mode", "reason"):
+            cols[c] = np.array(["" if v is None else str(v) for v in vals], dtype=str)
+        elif c in ("frame", "n_stars", "n_new", "n_dropped"):
+            cols[c] = np.array([-1 if v is None else int(v) for v in vals], dtype=np.int64)
+        elif c == "solved":
+            cols[c] = np.array([bool(v) for v in vals], dtype=bool)
+        else:
+            cols[c] = np.array([np.nan if v is None else float(v) for v in vals], dtype=float)
+    return Table(cols)

@@ -4,6 +4,8 @@ Examples::
 
     startrack study run --grid --scenario acquisition --sigma 0.4:1.2:0.1 --n-photons 1000,10000 \\
         --roi 3,5,7 --estimator cog --estimator t3=cog_threshold:n_sigma=3 --trials 20000 --out runs/my_study
+    startrack study run --grid --scenario tracking --n-photons 10000 --roi 25 --smear-px 0,10,20 \
+        --estimator cog --estimator 'mle_smear=mle:smear_px=["=smear_dx","=smear_dy"]' --out runs/smear
     startrack study run study.toml --out runs/my_study
     startrack study reproduce table2 --quick --out runs/t2
 
@@ -50,14 +52,27 @@ def _floats(text):
         raise StudyError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _split_settings(rest):
+    """Split 'a=1,b=[2,3]' at the commas outside brackets."""
+    items, depth, cur = [], 0, ""
+    for ch in rest:
+        depth += {"[": 1, "]": -1}.get(ch, 0)
+        if ch == "," and depth == 0:
+            items.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    return [x for x in items + [cur] if x]
+
+
 def _estimator(text):
-    """'name' or 'name:key=value,key=value' or 'label=name:key=value'."""
+    """'name' or 'name:key=value,key=value' or 'label=name:key=value' (a value may be a JSON list)."""
     label = ""
     if "=" in text.split(":")[0]:
         label, text = text.split("=", 1)
     name, _, rest = text.partition(":")
     settings = {}
-    for item in filter(None, rest.split(",")):
+    for item in _split_settings(rest):
         k, eq, v = item.partition("=")
         if not eq:
             raise StudyError(f"estimator setting must be key=value, got {item!r} in {text!r}")
@@ -82,6 +97,11 @@ def register(subparsers) -> None:
     r.add_argument("--n-photons", default=None, help="photon numbers Np, e- (default 1000)")
     r.add_argument("--roi", default=None, help="odd ROI sizes, e.g. 3,5,7 (default 3)")
     r.add_argument("--read-noise", default=None, help="pixel noise s_eta, e- (default 10)")
+    r.add_argument("--smear-px", default=None,
+                   help="streak lengths L, px (>= 0), swept like the others: '0,10,20' or start:stop:step "
+                        "(default 0: static spots)")
+    r.add_argument("--smear-angle-deg", type=float, default=None,
+                   help="streak direction from +x towards +y, deg (default 0: x is along the streak)")
     add_estimator(r, repeatable=True,
                   help="estimator, repeatable: NAME, NAME:key=value,... or LABEL=NAME:key=value (default cog)")
     r.add_argument("--trials", type=count, default=None, help="trials per cell (default 10000)")
@@ -130,7 +150,8 @@ def _load_config(path):
 
 #: the options of ``study run --grid`` (argparse dest -> default); refused with a CONFIG.toml
 GRID_OPTIONS = {"scenario": "acquisition", "sigma": "0.6", "n_photons": "1000", "roi": "3", "read_noise": "10",
-                "estimator": None, "trials": 10000, "block": 10000, "seed": 0}
+                "smear_px": "0", "smear_angle_deg": 0.0, "estimator": None, "trials": 10000, "block": 10000,
+                "seed": 0}
 
 
 def _run(args) -> int:
@@ -153,6 +174,8 @@ def _run(args) -> int:
             n_photons=_floats(args.n_photons),
             roi=_floats(args.roi),
             read_noise_e=_floats(args.read_noise),
+            smear_px=_floats(args.smear_px),
+            smear_angle_deg=args.smear_angle_deg,
             estimators=[_estimator(e) for e in (args.estimator or ["cog"])],
             n_trials=args.trials,
             block_size=args.block,
@@ -163,7 +186,8 @@ def _run(args) -> int:
     res = run_study(cfg, args.out, scheduler=args.scheduler, address=args.address, n_workers=args.workers,
                     progress=show_progress(args))
     summary = {"out": args.out, "complete": res.complete, "rows": len(res.table), "tasks_run": res.n_tasks_run,
-               "wall_s": round(res.wall_s, 2), "results": f"{args.out}/results.csv", "minima": f"{args.out}/minima.csv"}
+               "wall_s": round(res.wall_s, 2), "smear_px": list(res.config.smear_px),
+               "results": f"{args.out}/results.csv", "minima": f"{args.out}/minima.csv"}
     if args.json:
         print(json.dumps(summary))
     else:

@@ -1,11 +1,12 @@
 """The results table of a study: task statistics summed over blocks, with the theory and CRLB beside them.
 
-Per cell (estimator, roi, sigma_psf, Np, s_eta) the table has the RMS x error
+Per cell (estimator, roi, sigma_psf, Np, s_eta, streak length L) the table has the RMS x error
 and the normalised error sigma_n,x = sigma_x / sigma_psf (paper Sec. 5.1) with
 their Monte Carlo standard errors, the bias, the fractions of wrong-ROI
 offsets, the analytic error (:func:`startrack.theory.centroid_error`, for the
-estimators of :data:`THEORY_CORRECTION`) and the Cramer-Rao bound
-(:func:`startrack.theory.crlb`).
+estimators of :data:`THEORY_CORRECTION`, static spots only) and the
+Cramer-Rao bound on x (:func:`startrack.theory.crlb` for static spots,
+:func:`startrack.theory.smeared_crlb` for L > 0).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import numpy as np
 
 from startrack.errors import StudyError
 from startrack.study.config import StudyConfig, task_id
+from startrack.study.engine import smear_vector_of, task_smear_length
 from startrack.table import Table
-from startrack.theory import centroid_error, crlb
+from startrack.theory import centroid_error, crlb, smeared_crlb
 
 #: estimators for which theory.centroid_error applies, and its `correction`
 THEORY_CORRECTION = {"cog": "none", "cog_lut": "full", "cog_linear": "linear"}
@@ -37,22 +39,24 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
         ``{task_id: result}`` of the finished tasks (:func:`startrack.study.engine.run_task`);
         missing tasks are left out of the sums.
     refused : dict
-        ``{(label, roi, sigma, Np, rn): reason}`` of cells an estimator refuses
+        ``{(label, roi, sigma, Np, rn, L): reason}`` of cells an estimator refuses
         (:func:`startrack.study.engine.check_estimators`).
 
     Returns
     -------
     Table
-        Columns :data:`COLUMNS`, rows sorted by read noise, Np, estimator,
-        roi and sigma_psf; rms_x_se is the delta-method Monte Carlo standard
+        Columns :data:`COLUMNS`, rows sorted by read noise, Np, streak
+        length smear_px, estimator, roi and sigma_psf; rms_x_se is the delta-method Monte Carlo standard
         error sqrt(var(e^2)/N) / (2 rms).
     """
+    cfgd = cfg.to_dict()
     groups = {}
     for t in tasks:  # tasks() lists blocks in order within each group
-        groups.setdefault((t["sigma_psf"], t["n_photons"], t["read_noise_e"]), []).append(t)
+        key = (t["sigma_psf"], t["n_photons"], t["read_noise_e"], task_smear_length(cfgd, t))
+        groups.setdefault(key, []).append(t)
     crlb_cache = {}
     rows = {c: [] for c in COLUMNS}
-    for (s, nph, rn), ts in groups.items():
+    for (s, nph, rn, length), ts in groups.items():
         res = [done.get(task_id(t)) for t in ts]
         res = [r for r in res if r is not None]
         n_total = sum(t["n"] for t in ts if task_id(t) in done)
@@ -60,15 +64,15 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
         for r in res:
             off += np.asarray(r["offsets"], dtype=np.int64)
         n_off = int(off.sum())
-        if (s, nph, rn) not in crlb_cache:
-            crlb_cache[(s, nph, rn)] = _crlb(nph, s, rn)
-        bound = crlb_cache[(s, nph, rn)]
+        if (s, nph, rn, length) not in crlb_cache:
+            crlb_cache[(s, nph, rn, length)] = _crlb(nph, s, rn, smear_vector_of(cfgd, length))
+        bound = crlb_cache[(s, nph, rn, length)]
         for k in cfg.roi:
             for spec in cfg.estimators:
                 key = f"{spec.label}|{k}"
                 n_ok = n_failed = 0
                 s1 = s2 = s4 = 0.0
-                reason = refused.get((spec.label, k, s, nph, rn), "")
+                reason = refused.get((spec.label, k, s, nph, rn, length), "")
                 for r in res:
                     c = r["cells"][key]
                     if "reason" in c:
@@ -89,7 +93,7 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
                     bias_se = math.sqrt(max(m2 - m1 * m1, 0.0) / n_ok)
                 else:
                     rms = rms_se = bias = bias_se = float("nan")
-                th = _theory_error(spec.name, nph, s, k, rn)
+                th = _theory_error(spec.name, nph, s, k, rn) if length == 0 else float("nan")
                 rows["scenario"].append(cfg.scenario)
                 rows["estimator"].append(spec.label)
                 rows["name"].append(spec.name)
@@ -97,6 +101,7 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
                 rows["sigma_psf"].append(s)
                 rows["n_photons"].append(nph)
                 rows["read_noise_e"].append(rn)
+                rows["smear_px"].append(length)
                 rows["n_trials"].append(n_total)
                 rows["n_failed"].append(n_failed)
                 rows["rms_x"].append(rms)
@@ -116,7 +121,8 @@ def aggregate(cfg: StudyConfig, tasks, done, refused) -> Table:
     if len(table):
         lab_order = {e.label: i for i, e in enumerate(cfg.estimators)}
         est_idx = np.array([lab_order[x] for x in table["estimator"]])
-        order = np.lexsort((table["sigma_psf"], table["roi"], est_idx, table["n_photons"], table["read_noise_e"]))
+        order = np.lexsort((table["sigma_psf"], table["roi"], est_idx, table["smear_px"], table["n_photons"],
+                            table["read_noise_e"]))
         table = table[order]
     return table
 
@@ -180,16 +186,29 @@ def result_problem(cfg: StudyConfig, task: dict, res) -> str:
 
 #: columns of the results table, in order (see :func:`startrack.study.run_study`)
 COLUMNS = [
-    "scenario", "estimator", "name", "roi", "sigma_psf", "n_photons", "read_noise_e", "n_trials", "n_failed",
+    "scenario", "estimator", "name", "roi", "sigma_psf", "n_photons", "read_noise_e", "smear_px", "n_trials",
+    "n_failed",
     "rms_x", "rms_x_se", "sigma_n", "sigma_n_se", "bias_x", "bias_x_se",
     "frac_offset_1", "frac_offset_2", "frac_offset_gt2",
     "theory_error", "theory_sigma_n", "crlb", "crlb_n", "reason",
 ]
 
 
-def _crlb(nph, s, rn) -> float:
-    """The phase-averaged Cramer-Rao bound on x of the cell, px."""
-    return float(np.asarray(crlb(nph, s, rn, average=True)).ravel()[0])
+def _crlb(nph, s, rn, smear=(0.0, 0.0)) -> float:
+    """The phase-averaged Cramer-Rao bound on x of the cell, px.
+
+    Static spots (`smear` (0, 0)): :func:`startrack.theory.crlb`. A streak
+    (dx, dy) px at angle a from +x: sqrt(cos^2 a B_along^2 + sin^2 a
+    B_across^2) of :func:`startrack.theory.smeared_crlb` (exact at a = 0 and
+    90 deg; at other angles it leaves out the along-across covariance of
+    the bound).
+    """
+    if smear[0] == 0 and smear[1] == 0:
+        return float(np.asarray(crlb(nph, s, rn, average=True)).ravel()[0])
+    along, across = np.asarray(smeared_crlb(nph, s, rn, smear), dtype=float).ravel()[:2]
+    length = math.hypot(smear[0], smear[1])
+    c, sn = smear[0] / length, smear[1] / length
+    return float(math.sqrt(c * c * along * along + sn * sn * across * across))
 
 
 def _theory_error(name, nph, s, k, rn) -> float:

@@ -1,11 +1,11 @@
 """What a study computes: the configuration (grids, estimators, trials, seed), its hash and its tasks.
 
 A :class:`StudyConfig` is a product grid over the PSF radius sigma_psf, the
-photon number Np, the ROI size and the pixel noise s_eta, with the estimators
-to compare and the trial counts. It is split into tasks of ``block_size``
-trials of one (sigma_psf, Np, s_eta) group (:meth:`StudyConfig.tasks`,
-named by :func:`task_id`); everything that changes the results goes into
-:meth:`StudyConfig.config_hash`.
+photon number Np, the ROI size, the pixel noise s_eta and the streak length
+L, with the estimators to compare and the trial counts. It is split into
+tasks of ``block_size`` trials of one (sigma_psf, Np, s_eta, L) group
+(:meth:`StudyConfig.tasks`, named by :func:`task_id`); everything that
+changes the results goes into :meth:`StudyConfig.config_hash`.
 """
 
 from __future__ import annotations
@@ -190,19 +190,22 @@ class StudyConfig:
         Frame (H, W) of the frame scenario, px (ignored otherwise).
     frame_stars : int
         Stars per frame of the frame scenario (ignored otherwise).
-    smear_px : float
+    smear_px : float, sequence or dict
         Length of the streak every star leaves, px (the image motion during
-        the exposure; >= 0, default 0: static spots). The patches then hold
+        the exposure; >= 0, default 0: static spots): one value or a grid
+        swept like the others (a list, or ``{"start", "stop", "step"}``),
+        each length a column of the results. The patches then hold
         the smeared spot of :func:`startrack.theory.smeared_spot`, the truth
         is the mid-exposure position and the x error is measured as before
         (along the streak for `smear_angle_deg` = 0). Estimators learn the
         streak through the settings expressions ``smear_dx`` and ``smear_dy``
         (e.g. ``{"smear_px": ["=smear_dx", "=smear_dy"]}``); none is told it
         unasked. Not with the frame scenario. ROIs must hold the streak
-        (:func:`startrack.centroid.streak_roi_size`). A sweep over lengths is
-        one study per length (the random streams depend only on the seed and
-        the (sigma_psf, Np, s_eta) group, so every length sees the same
-        positions and noise).
+        (:func:`startrack.centroid.streak_roi_size`; checked for the largest
+        length). The random streams depend only on the seed, the (sigma_psf,
+        Np, s_eta) group and the block, not on the length: every length sees
+        the same positions and random streams, and each length of a grid gives
+        the results of a study of that length alone. Stored as a tuple.
     smear_angle_deg : float
         Direction of the streak from the +x axis towards +y, degrees (default 0).
 
@@ -227,7 +230,7 @@ class StudyConfig:
     search_radius: int = 3
     frame_shape: tuple = (128, 128)
     frame_stars: int = 16
-    smear_px: float = 0.0
+    smear_px: tuple = (0.0,)
     smear_angle_deg: float = 0.0
 
     def __post_init__(self):
@@ -272,32 +275,35 @@ class StudyConfig:
         if isinstance(fst, bool) or not isinstance(fst, (int, np.integer)) or fst < 1:
             raise StudyError(f"`frame_stars` must be an integer >= 1, got {fst!r}")
         object.__setattr__(self, "frame_stars", int(fst))
-        for name in ("smear_px", "smear_angle_deg"):
-            v = getattr(self, name)
-            try:
-                ok = np.ndim(v) == 0 and np.asarray(v).dtype.kind in "biuf" and not isinstance(v, bool)
-                ok = ok and bool(np.isfinite(v)) and (name != "smear_px" or v >= 0)
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                allowed = "a finite streak length >= 0 px" if name == "smear_px" else "a finite angle in degrees"
-                raise StudyError(f"`{name}` must be {allowed}, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        if self.smear_px > 0 and self.scenario == "frame":
-            raise StudyError("`smear_px` > 0 needs the tracking or acquisition scenario, not 'frame'")
-        if self.smear_px > 0:  # the largest ROI (the rendered patch) must hold the streak and 2 sigma_psf beyond
-            need = streak_roi_size(self.smear_vector(), max(self.sigma_psf), n_sigma=2.0)
+        sm = self.smear_px
+        if isinstance(sm, bool) or (isinstance(sm, (list, tuple)) and any(isinstance(x, bool) for x in sm)):
+            raise StudyError(f"`smear_px` must be finite streak lengths >= 0 px, got {sm!r}")
+        object.__setattr__(self, "smear_px", _as_grid("smear_px", sm, positive=False))
+        a = self.smear_angle_deg
+        try:
+            ok = np.ndim(a) == 0 and np.asarray(a).dtype.kind in "biuf" and not isinstance(a, bool)
+            ok = ok and bool(np.isfinite(a))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise StudyError(f"`smear_angle_deg` must be a finite angle in degrees, got {a!r}")
+        object.__setattr__(self, "smear_angle_deg", float(a))
+        lmax = max(self.smear_px)
+        if lmax > 0 and self.scenario == "frame":
+            raise StudyError(f"`smear_px` > 0 (got {lmax:g}) needs the tracking or acquisition scenario, not 'frame'")
+        if lmax > 0:  # the largest ROI (the rendered patch) must hold the longest streak and 2 sigma_psf beyond
+            need = streak_roi_size(self.smear_vector(lmax), max(self.sigma_psf), n_sigma=2.0)
             if max(self.roi) < need:
                 raise StudyError(
-                    f"`roi` up to {max(self.roi)} px cannot hold a streak of `smear_px`={self.smear_px:g} px at "
+                    f"`roi` up to {max(self.roi)} px cannot hold a streak of `smear_px`={lmax:g} px at "
                     f"{self.smear_angle_deg:g} deg (sigma_psf {max(self.sigma_psf):g} px): the largest ROI must be "
                     f">= {need} px")
         self._check_memory()
 
     # -- size ---------------------------------------------------------------
     def n_tasks(self) -> int:
-        """Number of tasks: (sigma_psf, Np, s_eta) groups x ceil(n_trials / block_size)."""
-        groups = len(self.sigma_psf) * len(self.n_photons) * len(self.read_noise_e)
+        """Number of tasks: (sigma_psf, Np, s_eta, L) groups x ceil(n_trials / block_size)."""
+        groups = len(self.sigma_psf) * len(self.n_photons) * len(self.read_noise_e) * len(self.smear_px)
         return groups * -(-self.n_trials // self.block_size)
 
     def task_memory_bytes(self) -> int:
@@ -323,6 +329,7 @@ class StudyConfig:
 
     def _check_memory(self):
         n_tasks = self.n_tasks()
+        smear = f" x {len(self.smear_px)} smear_px" if len(self.smear_px) > 1 else ""
         if self.scenario == "frame":
             task = f"frames of `frame_shape`={self.frame_shape} with `frame_stars`={self.frame_stars}"
         else:
@@ -331,7 +338,7 @@ class StudyConfig:
         check_memory(
             f"a study of {n_tasks} task(s) (`n_trials`={self.n_trials}, `block_size`={self.block_size}, "
             f"{len(self.sigma_psf)} sigma_psf x {len(self.n_photons)} n_photons x {len(self.read_noise_e)} "
-            f"read_noise_e values) with {task}",
+            f"read_noise_e{smear} values) with {task}",
             self.memory_bytes(),
             hint="use fewer trials, a smaller `block_size`, smaller ROIs or a coarser grid",
         )
@@ -354,15 +361,18 @@ class StudyConfig:
         if self.scenario == "frame":  # only then part of the configuration (and its hash)
             d["frame_shape"] = list(self.frame_shape)
             d["frame_stars"] = self.frame_stars
-        if self.smear_px > 0:  # only then: static studies keep their hash
-            d["smear_px"] = self.smear_px
+        if max(self.smear_px) > 0:  # only then: static studies keep their hash
+            # one length: a number (the form of single-length studies); a grid: the list
+            d["smear_px"] = self.smear_px[0] if len(self.smear_px) == 1 else list(self.smear_px)
             d["smear_angle_deg"] = self.smear_angle_deg
         return d
 
-    def smear_vector(self) -> tuple:
-        """The streak vector (dx, dy) px of :attr:`smear_px` and :attr:`smear_angle_deg`."""
+    def smear_vector(self, length=None) -> tuple:
+        """The streak vector (dx, dy) px of a length (default the largest of :attr:`smear_px`) at
+        :attr:`smear_angle_deg`."""
+        length = max(self.smear_px) if length is None else float(length)
         a = math.radians(self.smear_angle_deg)
-        return (self.smear_px * math.cos(a), self.smear_px * math.sin(a))
+        return (length * math.cos(a), length * math.sin(a))
 
     @classmethod
     def from_dict(cls, d: dict) -> StudyConfig:
@@ -382,22 +392,34 @@ class StudyConfig:
 
     # -- tasks --------------------------------------------------------------
     def tasks(self) -> list:
-        """All tasks in a fixed order: groups (sigma, Np, s_eta) by blocks."""
+        """All tasks in a fixed order: groups (sigma, Np, s_eta, L) by blocks.
+
+        Each task is ``{sigma_psf, n_photons, read_noise_e, smear_px, block,
+        n}`` (smear_px the streak length L, px).
+        """
         self._check_memory()  # again: the limit may have been lowered since the configuration was made
         nb = -(-self.n_trials // self.block_size)
         out = []
         for rn in self.read_noise_e:
             for nph in self.n_photons:
-                for s in self.sigma_psf:
-                    for b in range(nb):
-                        n = min(self.block_size, self.n_trials - b * self.block_size)
-                        out.append({"sigma_psf": s, "n_photons": nph, "read_noise_e": rn, "block": b, "n": n})
+                for length in self.smear_px:
+                    for s in self.sigma_psf:
+                        for b in range(nb):
+                            n = min(self.block_size, self.n_trials - b * self.block_size)
+                            out.append({"sigma_psf": s, "n_photons": nph, "read_noise_e": rn, "smear_px": length,
+                                        "block": b, "n": n})
         return out
 
 
 def task_id(task: dict) -> str:
-    """The name of a task (one block of one (sigma_psf, Np, s_eta) group) in ``tasks.jsonl``."""
-    return f"s={task['sigma_psf']!r}|np={task['n_photons']!r}|rn={task['read_noise_e']!r}|b={task['block']}"
+    """The name of a task (one block of one (sigma_psf, Np, s_eta, L) group) in ``tasks.jsonl``.
+
+    A static task (L = 0 or no ``smear_px``) keeps the name it had before
+    the length was a grid axis, so the journals of static studies resume.
+    """
+    tid = f"s={task['sigma_psf']!r}|np={task['n_photons']!r}|rn={task['read_noise_e']!r}|b={task['block']}"
+    length = float(task.get("smear_px", 0.0))
+    return tid + (f"|L={length!r}" if length > 0 else "")
 
 
 def load_config_toml(path) -> StudyConfig:

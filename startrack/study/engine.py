@@ -25,6 +25,8 @@ __all__ = [
     "error_stats",
     "run_task",
     "run_frame_task",
+    "smear_vector_of",
+    "task_smear_length",
 ]
 
 import ast
@@ -133,7 +135,7 @@ def build_estimator(name: str, settings: dict, cell: dict):
 
 
 def check_estimators(cfg) -> dict:
-    """Build every estimator of a study for every cell once; return {(label, roi, sigma, Np, rn): reason}.
+    """Build every estimator of a study for every cell once; return {(label, roi, sigma, Np, rn, L): reason}.
 
     `cfg` is a :class:`~startrack.study.StudyConfig`. Raises StudyError for an
     unknown name or for settings refused by every cell.
@@ -147,18 +149,20 @@ def check_estimators(cfg) -> dict:
                 raise StudyError(f"estimator {spec.label!r}: {exc}") from None
         reasons = []
         n_cells = 0
-        sdx, sdy = _smear_of(cfg.to_dict())
+        cfgd = cfg.to_dict()
         for rn in cfg.read_noise_e:
             for nph in cfg.n_photons:
-                for k in cfg.roi:
-                    for s in cfg.sigma_psf:
-                        n_cells += 1
-                        cell = {"sigma_psf": s, "n_photons": nph, "roi": k, "read_noise_e": rn,
-                                "smear_dx": sdx, "smear_dy": sdy}
-                        est, reason = build_estimator(spec.name, spec.settings, cell)
-                        if est is None:
-                            refused[(spec.label, k, s, nph, rn)] = reason
-                            reasons.append(reason)
+                for length in cfg.smear_px:
+                    sdx, sdy = smear_vector_of(cfgd, length)
+                    for k in cfg.roi:
+                        for s in cfg.sigma_psf:
+                            n_cells += 1
+                            cell = {"sigma_psf": s, "n_photons": nph, "roi": k, "read_noise_e": rn,
+                                    "smear_dx": sdx, "smear_dy": sdy}
+                            est, reason = build_estimator(spec.name, spec.settings, cell)
+                            if est is None:
+                                refused[(spec.label, k, s, nph, rn, length)] = reason
+                                reasons.append(reason)
         if len(reasons) == n_cells:
             raise StudyError(
                 f"estimator {spec.label!r} refuses its settings {spec.settings} in every cell: {reasons[0]}")
@@ -181,11 +185,25 @@ def block_rng(seed: int, group: tuple, block: int) -> np.random.Generator:
     return np.random.default_rng(ss)
 
 
-def _smear_of(cfg: dict) -> tuple:
-    """The streak vector (dx, dy) px of a canonical configuration (0, 0 for static studies)."""
-    length = float(cfg.get("smear_px", 0.0))
+def smear_vector_of(cfg: dict, length) -> tuple:
+    """The streak vector (dx, dy) px of a streak `length` px at the angle of a canonical configuration.
+
+    `cfg` is :meth:`StudyConfig.to_dict` (``smear_angle_deg``, default 0);
+    (0, 0) for a length of 0.
+    """
+    length = float(length)
     a = math.radians(float(cfg.get("smear_angle_deg", 0.0)))
     return (length * math.cos(a), length * math.sin(a)) if length > 0 else (0.0, 0.0)
+
+
+def task_smear_length(cfg: dict, task: dict) -> float:
+    """The streak length L px of a task: its ``smear_px``, else the configuration's single length (0 if none)."""
+    if "smear_px" in task:
+        return float(task["smear_px"])
+    v = cfg.get("smear_px", 0.0)
+    if np.ndim(v) == 0:
+        return float(v)
+    raise StudyError(f"task {task!r} has no `smear_px` and the study sweeps the lengths {list(v)}; give its length")
 
 
 def render_block(scenario: str, sigma_psf: float, n_photons: float, read_noise_e: float,
@@ -283,7 +301,9 @@ def run_task(cfg: dict, task: dict) -> dict:
     """Run one task (one block of one cell group); plain dicts in and out (picklable).
 
     `cfg` is the study's canonical configuration (:meth:`StudyConfig.to_dict`),
-    `task` has ``sigma_psf, n_photons, read_noise_e, block, n``.
+    `task` has ``sigma_psf, n_photons, read_noise_e, smear_px, block, n``
+    (smear_px the streak length, px; the random stream of the block does not
+    depend on it).
     """
     if cfg["scenario"] == "frame":
         return run_frame_task(cfg, task)
@@ -291,7 +311,7 @@ def run_task(cfg: dict, task: dict) -> dict:
     rng = block_rng(cfg["seed"], (sigma, n_ph, rn), task["block"])
     rois_sizes = cfg["roi"]
     kmax = max(rois_sizes)
-    smear = _smear_of(cfg)
+    smear = smear_vector_of(cfg, task_smear_length(cfg, task))
     img, u, v, dx, dy = render_block(cfg["scenario"], sigma, n_ph, rn, kmax, cfg["search_radius"], task["n"], rng,
                                      smear_px=smear)
     tx = u - dx  # true (mid-exposure) centre relative to the chosen ROI centre pixel, px

@@ -10,7 +10,7 @@ same folder resumes; a folder holding another configuration is refused.
 
 from __future__ import annotations
 
-__all__ = ["StudyResult", "run_study", "load_study", "simulate_errors"]
+__all__ = ["StudyResult", "run_study", "load_study", "simulate_errors", "study_minima"]
 
 import json
 import logging
@@ -51,7 +51,7 @@ class StudyResult:
     Attributes
     ----------
     table : Table
-        One row per (estimator, roi, sigma_psf, n_photons, read_noise_e); see
+        One row per (estimator, roi, sigma_psf, n_photons, read_noise_e, smear_px); see
         :func:`run_study` for the columns.
     config : StudyConfig
     complete : bool
@@ -70,8 +70,38 @@ class StudyResult:
     wall_s: float = 0.0
 
     def minima(self, **kw) -> Table:
-        """:func:`~startrack.study.find_minima` of the table (keywords passed on)."""
-        return find_minima(self.table, **kw)
+        """:func:`~startrack.study.find_minima` of the table (keywords passed on), per streak length.
+
+        With more than one streak length the minima of each length are
+        stacked, with a ``smear_px`` column.
+        """
+        return study_minima(self.table, **kw)
+
+
+def study_minima(table: Table, **kw) -> Table:
+    """:func:`~startrack.study.find_minima` of a results table, once per streak length ``smear_px``.
+
+    One length (or a table without the column): exactly ``find_minima(table)``.
+    Several: the minima of each length in turn, with a ``smear_px`` column
+    (px) after ``read_noise_e``.
+    """
+    if "smear_px" not in table or len(table) == 0:
+        return find_minima(table, **kw)
+    lengths = sorted({float(x) for x in table["smear_px"]})
+    if len(lengths) == 1:
+        return find_minima(table, **kw)
+    parts = []
+    for length in lengths:
+        sub = table[np.asarray(table["smear_px"], dtype=float) == length]
+        m = find_minima(sub, **kw)
+        cols = {}
+        for c in m.colnames:
+            cols[c] = m[c]
+            if c == "read_noise_e":
+                cols["smear_px"] = np.full(len(m), length)
+        parts.append(cols)
+    names = list(parts[0])
+    return Table({c: np.concatenate([np.asarray(p[c]) for p in parts]) for c in names})
 
 
 def run_study(config, out_dir=None, *, scheduler: str = "local", address=None, n_workers=None,
@@ -117,11 +147,13 @@ def run_study(config, out_dir=None, *, scheduler: str = "local", address=None, n
     -------
     StudyResult
         ``table`` columns: scenario, estimator (label), name, roi, sigma_psf,
-        n_photons, read_noise_e, n_trials, n_failed, rms_x, rms_x_se, sigma_n,
+        n_photons, read_noise_e, smear_px (streak length, px), n_trials, n_failed, rms_x, rms_x_se, sigma_n,
         sigma_n_se, bias_x, bias_x_se, frac_offset_1, frac_offset_2,
         frac_offset_gt2, theory_error, theory_sigma_n, crlb, crlb_n, reason.
         rms_x_se is the delta-method Monte Carlo standard error
-        sqrt(var(e^2)/N) / (2 rms).
+        sqrt(var(e^2)/N) / (2 rms). crlb is the bound on x of the cell's
+        streak (the static bound for smear_px 0). minima.csv: per streak
+        length (:func:`study_minima`).
 
     Raises
     ------
@@ -198,7 +230,7 @@ def run_study(config, out_dir=None, *, scheduler: str = "local", address=None, n
         try:
             table.to_csv(Path(out_dir) / "results.csv")
             if complete:
-                find_minima(table).to_csv(Path(out_dir) / "minima.csv")
+                study_minima(table).to_csv(Path(out_dir) / "minima.csv")
         except OSError as exc:
             raise _FolderError(f"cannot write the results into {str(out_dir)!r}: {exc}; every finished task is "
                              "kept in tasks.jsonl, run again to write them") from None
@@ -281,6 +313,9 @@ def _read_journal(tpath: Path, cfg: StudyConfig, repair: bool) -> dict:
         raise _FolderError(f"{str(tpath)!r} is a folder, not the task journal of the study")
     data = tpath.read_bytes()
     tasks = {task_id(t): t for t in cfg.tasks()}
+    if len(cfg.smear_px) == 1 and cfg.smear_px[0] > 0:
+        # a single-length smeared study named its tasks without the length: such journals resume too
+        tasks.update({task_id({**t, "smear_px": 0.0}): t for t in list(tasks.values())})
     raw = data.split(b"\n")
     tail = raw.pop()  # b"" when the file ends with a newline
     done, keep, bad = {}, [], []
@@ -305,7 +340,7 @@ def _read_journal(tpath: Path, cfg: StudyConfig, repair: bool) -> dict:
             if not is_tail:
                 bad.append((i, line, problem))
             continue
-        done[rec["id"]] = rec["result"]
+        done[task_id(tasks[rec["id"]])] = rec["result"]
         keep.append(line)
     if bad:
         shown = "; ".join(f"line {i}: {p}" for i, _, p in bad[:3]) + ("; ..." if len(bad) > 3 else "")

@@ -163,3 +163,14 @@ def test_track_search_record_sets_the_trial_factor(stars):
     assert fixed.n_matches == one.n_matches and fixed.p_false > one.p_false
     late = track(xy, SHAPE, R, fov_deg=11.4, stars=stars, search=SearchRecord(t0=time.perf_counter() - 100.0))
     assert 100.0 < late.time_s < 200.0 and one.time_s < 100.0
+
+
+def test_a_correct_match_too_noisy_for_max_rms_says_so(stars):
+    # centroids 0.5 px noisy per axis (RMS about 0.7 px): the true attitude is found and matched, but its RMS residual
+    # is above `max_rms_px`; the reason names that test, not "too few stars or a wrong field of view"
+    xy, _, _ = field(stars, 84.0, -5.0, 30.0, noise_px=0.5, n_false=0, drop=0.0, rng=3)
+    res = identify(xy, SHAPE, FOV, stars=stars, max_rms_px=0.3)
+    assert not res
+    assert "rejected for its RMS residual" in res.reason and "max_rms_px" in res.reason
+    assert "wrong field of view" not in res.reason
+    assert identify(xy, SHAPE, FOV, stars=stars)  # the default bound (match radius / 3 = 1 px) accepts it

@@ -182,3 +182,29 @@ def test_a_field_of_six_stars_with_the_fov_ten_percent_off(stars):
         if got == 3:
             break
     assert got == 3
+
+
+@pytest.mark.parametrize("seed, k1, masked", [(0, 0.0, False), (1, 0.02, False), (2, 0.0, True)])
+def test_the_refinement_in_the_search_is_what_track_gives(stars, monkeypatch, seed, k1, masked):
+    """The search refines with `track`'s rounds started from its own first match; `track` itself (used for
+    options the search does not follow) gives the same solution."""
+    import startrack.attitude.identification as ident
+    from startrack.attitude import identify
+
+    rng = np.random.default_rng(seed)
+    ra, dec, roll = rng.uniform(0, 360), rng.uniform(-60, 60), rng.uniform(0, 360)
+    xy, ids, R = field(stars, ra, dec, roll, k1=k1, noise_px=0.1, n_false=5, drop=0.1, rng=seed)
+    mask = None
+    if masked:
+        mask = np.ones(len(xy), dtype=bool)
+        mask[::5] = False
+    fast = identify(xy, SHAPE, 11.4, stars=stars, fit_mask=mask, iterations=4)
+    monkeypatch.setattr(ident, "_TRACK_DEFAULTS", {})  # every option is then one the search leaves to `track`
+    slow = identify(xy, SHAPE, 11.4, stars=stars, fit_mask=mask, iterations=4)
+    assert fast.solved and slow.solved, (fast.reason, slow.reason)
+    assert np.allclose(fast.rotation, slow.rotation, atol=1e-9)
+    assert fast.focal_length_px == pytest.approx(slow.focal_length_px, rel=1e-9)
+    assert fast.k1 == pytest.approx(slow.k1, abs=1e-9)
+    assert fast.n_matches == slow.n_matches and fast.n_predicted == slow.n_predicted
+    assert fast.p_false == pytest.approx(slow.p_false, rel=1e-9)
+    assert np.array_equal(fast.matches["det_index"], slow.matches["det_index"])

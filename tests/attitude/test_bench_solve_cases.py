@@ -50,6 +50,10 @@ def test_cases_of_each_condition(bench):
         assert c["fov"] == bench.FOV_DEG and u["fov"] is None
         assert g["fov"] / bench.FOV_DEG == pytest.approx(1.1) or g["fov"] / bench.FOV_DEG == pytest.approx(0.9)
         assert r["R"] is None and len(r["xy"]) == bench.N_BRIGHTEST
+    # the random points without a field-of-view estimate are the same points
+    for r, ru in zip(rnd, bench.make_cases("random_unknown", 5, 6.0, 0)):
+        assert np.array_equal(r["xy"], ru["xy"]) and r["fov"] == bench.FOV_DEG and ru["fov"] is None
+        assert ru["R"] is None and ru["n_field"] == 0
     # noise 0.1 px per axis about the projection, brightest first
     vec, mag = bench.catalogue_vectors(6.0)
     d = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from startrack.cli import main
@@ -40,6 +41,25 @@ def test_render_then_track_json_and_csv(rendered, tmp_path, capsys):
     with out_csv.open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and rows[3]["mode"] == "tracking" and float(rows[3]["err_cross_arcsec"]) < 20
+
+
+def test_track_writes_ecsv_and_fits_tables_with_the_csv_values(rendered, tmp_path, capsys):
+    pytest.importorskip("astropy")
+    from startrack.table import Table
+
+    paths = {fmt: tmp_path / f"track.{fmt}" for fmt in ("csv", "ecsv", "fits")}
+    rc = main(["sequence", "track", str(rendered), "--fov-deg", "11.4", "--csv", str(paths["csv"]),
+               "--ecsv", str(paths["ecsv"]), "--fits-table", str(paths["fits"])])
+    assert rc == 0, capsys.readouterr().err
+    ref = Table.read(paths["csv"], format="csv")
+    for fmt in ("ecsv", "fits"):
+        t = Table.read(paths[fmt], format=fmt)
+        assert t.colnames == ref.colnames and len(t) == 6
+        assert list(t["mode"]) == list(ref["mode"])
+        for c in ("ra_deg", "dec_deg", "roll_deg", "qw", "sigma_cross_arcsec", "err_cross_arcsec"):
+            np.testing.assert_allclose(np.asarray(t[c], float), np.asarray(ref[c], float), rtol=1e-12,
+                                       equal_nan=True)
+        assert t["n_stars"].dtype.kind == "i" and t["solved"].dtype == bool
 
 
 def test_track_files_need_fps(rendered, capsys):

@@ -58,7 +58,7 @@ def test_master_dark_hot_pixels_are_masked_not_detected():
     frame = record(mean + extra, rng)
     plain = process_frame(frame, truth=truth, **KW)
     assert int((plain["truth_id"] < 0).sum()) > 0.7 * hot.sum()  # most hot pixels become detections
-    dark = master_dark(_darks(rng, extra, n=12))
+    dark = master_dark(_darks(rng, extra, n=12), gain_e_per_adu=1.0)
     # the hot pixels whose shot noise would survive the subtraction are masked: noise above 2.1 x the read
     # noise (12 frames), i.e. a dark above (2.1 x 10)^2 - 100 = 340 e-; 12 frames estimate a standard deviation
     # to about 20 %, so the test takes those well above (2000 e-: noise 4.6 x) and well below (100 e-: 1.4 x)
