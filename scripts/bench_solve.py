@@ -40,8 +40,10 @@ the wheel). Run::
 
     python scripts/bench_solve.py --n 2000 --cedar-python /tmp/cedar/bin/python --json bench_solve.json
 
-``--merge`` combines runs made separately (``--no-startrack`` runs cedar-solve
-alone). ``--real DIR`` instead times the real tetra3 frames in DIR: warm
+``--passes K`` runs each condition K times, the solvers in turn, and times
+every case by its fastest pass (both solvers alike). ``--merge`` combines
+runs made separately (``--no-startrack`` runs cedar-solve alone). ``--real
+DIR`` instead times the real tetra3 frames in DIR: warm
 ``read_real_frame``, detection and ``solve_frame``, fresh ``python -m
 startrack solve FRAME --fov-deg 11.4`` processes, and cedar-solve's
 ``solve_from_image`` on the same frames (in its environment).
@@ -430,6 +432,15 @@ def merge(docs):
     return out
 
 
+def fastest(best, res):
+    """Per case, the results of the first pass with the shortest wall and CPU time of all passes so far."""
+    if best is None:
+        return res
+    for b, r in zip(best, res):
+        b["time_s"], b["cpu_s"] = min(b["time_s"], r["time_s"]), min(b["cpu_s"], r["cpu_s"])
+    return best
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=2000, help="attitudes per condition (default 2000)")
@@ -448,6 +459,9 @@ def main(argv=None):
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                     help="times in the printed table: wall time per solve, or the process's CPU time (steadier on "
                          "a shared machine); the JSON has both")
+    ap.add_argument("--passes", type=int, default=1,
+                    help="run each condition this many times, the solvers in turn, and time each case by its "
+                         "fastest pass (the same for both solvers: takes the load of a shared machine out)")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON")
     ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                     help="combine the results of earlier runs (e.g. startrack and cedar-solve run separately) "
@@ -487,6 +501,7 @@ def main(argv=None):
             cedar_python = sys.executable
     solvers = ([] if args.no_startrack else ["startrack"]) + (["cedar"] if cedar_python else [])
     doc = {"settings": {"n": args.n, "n_random": args.n_random or args.n, "mag": args.mag, "seed": args.seed,
+                        "passes": max(args.passes, 1),
                         "shape": list(SHAPE), "fov_deg": FOV_DEG, "n_brightest": N_BRIGHTEST, "noise_px": NOISE_PX,
                         "false_solve_arcsec": FALSE_SOLVE_ARCSEC, "timeout_ms": args.timeout_ms,
                         "cedar_python": cedar_python, "cedar_timeout_ms": args.cedar_timeout_ms,
@@ -499,12 +514,16 @@ def main(argv=None):
             n = (args.n_random or args.n) if cond in RANDOM_CONDITIONS else args.n
             cases = make_cases(cond, n, mag, args.seed)
             entry = per_mag[cond] = {"n": n, "n_field_ge6": int(sum(c["n_field"] >= 6 for c in cases))}
-            if "startrack" in solvers:
-                res, info = run_startrack(cases, args.timeout_ms)
-                entry["startrack"] = score(cases, res)
-                doc["settings"]["startrack_call"] = info
-            if "cedar" in solvers:
-                entry["cedar"] = score(cases, run_cedar(cases, cedar_python, args.cedar_timeout_ms))
+            got = {}
+            for _ in range(max(args.passes, 1)):  # the solvers in turn, pass after pass
+                if "startrack" in solvers:
+                    res, info = run_startrack(cases, args.timeout_ms)
+                    got["startrack"] = fastest(got.get("startrack"), res)
+                    doc["settings"]["startrack_call"] = info
+                if "cedar" in solvers:
+                    got["cedar"] = fastest(got.get("cedar"), run_cedar(cases, cedar_python, args.cedar_timeout_ms))
+            for sv, res in got.items():
+                entry[sv] = score(cases, res)
             print(f"V <= {mag:g} {cond:8s} n={n}: " + "; ".join(
                 f"{s} " + (f"rate {entry[s]['solve_rate']:.3f}, false {entry[s]['n_false']}, "
                            f"{entry[s]['time_ms_median']:.1f} / {entry[s]['time_ms_p95']:.1f} ms wall, "

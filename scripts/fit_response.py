@@ -13,7 +13,7 @@ for mle 5x5, against truth.
 
 Run::
 
-    OPENBLAS_NUM_THREADS=1 python scripts/fit_response.py [--simulate] [--out response_fit.json]
+    OPENBLAS_NUM_THREADS=1 python scripts/fit_response.py [--simulate] [--intrapixel 0.1 0.2 0.3] [--out fit.json]
 
 Takes about 30 s on this machine (a minute with --simulate).
 """
@@ -52,6 +52,7 @@ def frame_statistics(real_dir, *, snr_min: float = 10.0):
     from startrack.io.real import read_real_frame
     from startrack.pipeline import process_frame
     from startrack.pipeline.sigma import estimate_sigma
+    from startrack.theory import crlb
 
     cv2.setNumThreads(1)
     exclude = int(BAD | Flag.SATURATED | Flag.EDGE | Flag.BLENDED | Flag.HOT_PIXEL)
@@ -62,7 +63,8 @@ def frame_statistics(real_dir, *, snr_min: float = 10.0):
         st = process_frame(rf.data, estimator="cog", roi=5, sigma_psf=float(np.sqrt(sx * sy)), background="local",
                            saturation=rf.saturation)
         gain = float(st.meta["background_adu"]) / float(st.meta["noise_adu"]) ** 2
-        offsets = {}
+        noise_e = float(st.meta["noise_adu"]) * gain
+        offsets, detections = {}, {}
         for lab, (est, roi) in LABELS.items():
             t = process_frame(rf.data, estimator=est, roi=roi, sigma_psf=(float(sx), float(sy)) if est == "mle"
                               else float(np.sqrt(sx * sy)), background="local", saturation=rf.saturation,
@@ -71,20 +73,29 @@ def frame_statistics(real_dir, *, snr_min: float = 10.0):
             ok = ((np.asarray(t["flags"]) & exclude) == 0) & (np.asarray(t["snr"]) >= snr_min)
             ok &= np.isfinite(off).all(axis=1) & (np.abs(off) < 1.0).all(axis=1)
             offsets[lab] = off[ok]
-        out.append({"name": name, "sigma": (float(sx), float(sy)), "offsets": offsets,
+            flux = np.maximum(np.nan_to_num(np.asarray(t["flux_e"], dtype=float)[ok], nan=1.0), 1.0)
+            detections[lab] = {"flux_e": flux, "read_noise_e": np.full(len(flux), noise_e),
+                               "noise_px": np.asarray(crlb(flux, float(np.sqrt(sx * sy)), noise_e), dtype=float)}
+        out.append({"name": name, "sigma": (float(sx), float(sy)), "offsets": offsets, "detections": detections,
                     "widths": np.column_stack([info["sigma_x_each"], info["sigma_y_each"]])})
     return out
 
 
-def fit_frames(frames, **kw):
-    """:func:`startrack.lut.response.fit_response` on the pooled statistics of `frames`."""
+def fit_frames(frames, *, star_noise=True, widths=True, **kw):
+    """:func:`startrack.lut.response.fit_response` on the pooled statistics of `frames` (with each detection's
+    noise and flux in the model when `star_noise`, the bright stars' widths as observables when `widths`)."""
     from startrack.lut.response import fit_response
 
     sx = float(np.median([f["sigma"][0] for f in frames]))
     sy = float(np.median([f["sigma"][1] for f in frames]))
     est = {lab: (e, k, {"sigma_psf": (sx, sy)} if e == "mle" else {}) for lab, (e, k) in LABELS.items()}
     off = {lab: np.concatenate([f["offsets"][lab] for f in frames]) for lab in LABELS}
-    return fit_response(np.concatenate([f["widths"] for f in frames]), off, est, **kw)
+    det = None
+    if star_noise:
+        det = {lab: {k: np.concatenate([f["detections"][lab][k] for f in frames]) for k in frames[0]["detections"][lab]}
+               for lab in LABELS}
+    return fit_response(np.concatenate([f["widths"] for f in frames]) if widths else None, off, est, detections=det,
+                        **kw)
 
 
 def simulate_bias(sigma_px, alpha, *, n_frames=4, seed=0, log=print):
@@ -116,6 +127,9 @@ def simulate_bias(sigma_px, alpha, *, n_frames=4, seed=0, log=print):
         ok = ((np.asarray(st["flags"]) & exclude) == 0) & (np.asarray(st["snr"]) >= 10) & np.isfinite(st["truth_x"])
         rows.append(np.column_stack([st["x"][ok], st["y"][ok], st["truth_x"][ok], st["truth_y"][ok]]))
     r = np.concatenate(rows)
+    c_true = np.mean(np.cos(2 * np.pi * r[:, 2:4]), axis=0)
+    log(f"selection check: <cos 2 pi phase> of the TRUE positions of the selected stars {np.round(c_true, 3).tolist()} "
+        f"(uniform: 0 +- {np.sqrt(0.5 / len(r)):.3f})")
     amps = []
     for ax in (0, 1):
         ph = 2 * np.pi * (r[:, 2 + ax] - np.round(r[:, 2 + ax]))
@@ -130,6 +144,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--real-dir", default=None, help="folder of the frames (default ../shared/data/real)")
     ap.add_argument("--out", default=None, help="also write the fits as JSON here")
+    ap.add_argument("--intrapixel", type=float, nargs="*", default=[],
+                    help="also fit with these fixed intra-pixel sensitivity depths")
     ap.add_argument("--simulate", action="store_true",
                     help="also render frames with the fitted response and measure their pixel-phase bias")
     args = ap.parse_args(argv)
@@ -148,6 +164,18 @@ def main(argv=None) -> int:
               + f"; chi2 {fit.chi2:.2f} / {fit.dof}")
         for n, o, e, p in zip(fit.labels, fit.observed, fit.observed_se, fit.predicted):
             print(f"    {n:24s} observed {o:.4f} +- {e:.4f}   model {p:.4f}")
+    out["star_noise_off"] = fit_frames(frames, star_noise=False).as_dict()
+    out["no_widths"] = fit_frames(frames, widths=False).as_dict()
+    for tag in ("star_noise_off", "no_widths"):
+        d = out[tag]
+        print(f"fit ({'noise-free model at 1e5 e-' if tag == 'star_noise_off' else 'phase statistics only'}): "
+              + ", ".join(f"{k} {v:.4f} +- {d['errors'][k]:.4f}" for k, v in d["params"].items())
+              + f"; chi2 {d['chi2']:.2f} / {d['dof']}")
+    for depth in args.intrapixel:
+        d = fit_frames(frames, response={"intrapixel": depth}).as_dict()
+        out[f"intrapixel_{depth}"] = d
+        print(f"fit with intra-pixel depth {depth}: " + ", ".join(f"{k} {v:.4f}" for k, v in d["params"].items())
+              + f"; chi2 {d['chi2']:.2f} / {d['dof']}")
     loo = []
     for i in range(len(frames)):
         fit = fit_frames([f for j, f in enumerate(frames) if j != i])

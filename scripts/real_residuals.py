@@ -35,14 +35,17 @@ table per axis); "+ blind LUT" corrects the estimator's raw offsets with
 :func:`startrack.calibration.blind_lut` made from the clean SNR >= 10
 detections of the OTHER three frames (no truth, no catalogue: it assumes only
 uniform sub-pixel phases), so no frame is corrected with its own stars.
-"+ model LUT with fitted response" corrects them with model LUTs (one per axis,
-:func:`startrack.lut.response.response_luts`) of the pixel response -- an optical
+"+ model LUT with fitted response" corrects them star by star
+(:func:`startrack.lut.response.response_correct`) with the pixel response -- an optical
 Gaussian (sigma_x, sigma_y) collected through nearest-neighbour crosstalk
 (alpha_x, alpha_y) -- fitted to the other three frames' catalogue-free
 statistics (:func:`startrack.lut.response.fit_response`: the bright stars'
 fitted widths and <cos 2 pi phase> of the cog 3x3, cog 5x5 and mle 5x5
-detections); each table is E[true | measured + noise] over uniform phases, the
-noise being the RMS Cramer-Rao bound of the frame's clean SNR >= 10 detections.
+detections, modelled with each detection's own noise and flux); each star's
+correction is E[true | measured] over uniform phases with its own noise (its
+Cramer-Rao bound) and, for the mle, at its own flux against the frame's pixel noise.
+``--analyse`` also fits the pixel-phase amplitude jointly with each frame's camera
+(:func:`joint_phase_amplitude`).
 
 ``--analyse`` adds the residual-floor analysis (docs/validation.md, section
 "What limits the residuals on the real frames"): the zenith from the nominal
@@ -104,7 +107,8 @@ ESTIMATORS = [
 #: the detections whose phase statistics fit the pixel response ("model" rows): label -> (estimator, roi)
 RESPONSE_FIT_LABELS = {"cog 3x3": ("cog", 3), "cog 5x5": ("cog", 5), "mle 5x5 (sx, sy)": ("mle", 5)}
 #: how the response is fitted: with the bright stars' fitted widths as observables, and which parameters are tied
-RESPONSE_FIT = {"widths": True, "tie": "none"}
+#: and whether the model observables carry each detection's own noise and flux (fit_response's `detections`)
+RESPONSE_FIT = {"widths": True, "tie": "none", "star_noise": True}
 
 #: rows refitted with one camera for the four frames (attitude.calibrate_camera: shared f, k1, principal point)
 JOINT = ["cog 5x5", "mle 5x5 (sx, sy)", "cog 3x3 + blind LUT", "mle 5x5 (sx, sy) + blind LUT",
@@ -116,12 +120,22 @@ def _real_dir():
     return Path(env) if env else REPO.parent / "shared" / "data" / "real"
 
 
-def _raw_offsets(table, exclude, snr_min=10.0):
-    """Raw estimator offsets (x - roi_x, y - roi_y) of the clean detections with SNR >= `snr_min`, (n, 2)."""
+def _raw_offsets(table, exclude, snr_min=10.0, *, with_flux=False):
+    """Raw estimator offsets (x - roi_x, y - roi_y) of the clean detections with SNR >= `snr_min`, (n, 2)
+    (and, `with_flux`, their flux_e (n,))."""
     off = np.column_stack([np.asarray(table["x"]) - table["roi_x"], np.asarray(table["y"]) - table["roi_y"]])
     ok = ((np.asarray(table["flags"]) & exclude) == 0) & (np.asarray(table["snr"]) >= snr_min)
     ok &= np.isfinite(off).all(axis=1) & (np.abs(off) < 1.0).all(axis=1)
+    if with_flux:
+        return off[ok], np.maximum(np.nan_to_num(np.asarray(table["flux_e"], dtype=float)[ok], nan=1.0), 1.0)
     return off[ok]
+
+
+def _star_noise(flux_e, sigma, noise_e):
+    """Per-star centroid noise, px: the Cramer-Rao bound of each star's flux (e-) in pixel noise `noise_e`."""
+    from startrack.theory import crlb
+
+    return np.asarray(crlb(np.maximum(np.asarray(flux_e, dtype=float), 1.0), sigma, noise_e), dtype=float)
 
 
 def _apply_lut(table, lut, lut_y=None):
@@ -147,9 +161,16 @@ def fit_frames_response(frames, exclude, *, snr_min=10.0):
     sx = float(np.median([f["sigma_x"] for f in frames]))
     sy = float(np.median([f["sigma_y"] for f in frames]))
     est = {lab: (e, k, {"sigma_psf": (sx, sy)} if e == "mle" else {}) for lab, (e, k) in RESPONSE_FIT_LABELS.items()}
-    off = {lab: np.concatenate([_raw_offsets(f["raw"][lab], exclude, snr_min) for f in frames]) for lab in est}
+    off, det = {}, {}
+    for lab in est:
+        rows = [(f, *_raw_offsets(f["raw"][lab], exclude, snr_min, with_flux=True)) for f in frames]
+        off[lab] = np.concatenate([o for _, o, _ in rows])
+        noise_e = [np.full(len(o), f["noise_adu"] * f["gain"]) for f, o, _ in rows]
+        det[lab] = {"flux_e": np.concatenate([fl for _, _, fl in rows]), "read_noise_e": np.concatenate(noise_e),
+                    "noise_px": np.concatenate([_star_noise(fl, f["sigma"], n[0] if len(n) else 1.0)
+                                                for (f, _, fl), n in zip(rows, noise_e)])}
     return fit_response(np.concatenate([f["widths"] for f in frames]) if RESPONSE_FIT["widths"] else None, off, est,
-                        tie=RESPONSE_FIT["tie"])
+                        tie=RESPONSE_FIT["tie"], detections=det if RESPONSE_FIT["star_noise"] else None)
 
 
 def run(real_dir, estimators=ESTIMATORS, *, log=print):
@@ -160,11 +181,10 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
     from startrack.flags import BAD, Flag
     from startrack.io.real import read_real_frame
     from startrack.lut import blind_lut
-    from startrack.lut.response import response_luts
+    from startrack.lut.response import response_correct
     from startrack.pipeline import process_frame, solve_frame
     from startrack.pipeline.sigma import estimate_sigma
     from startrack.sky.catalog import angular_separation
-    from startrack.theory import crlb
     from startrack.units import RAD_PER_ARCSEC
 
     cv2.setNumThreads(1)
@@ -224,18 +244,21 @@ def run(real_dir, estimators=ESTIMATORS, *, log=print):
         for i, fr in enumerate(per_frame):
             fit = fit_frames_response([f for j, f in enumerate(per_frame) if j != i], exclude)
             sig = (fr["sigma_x"], fr["sigma_y"]) if "pair" in mode else fr["sigma"]
-            # the table is E[true | measured + noise] with the noise of this frame's stars: the RMS Cramer-Rao bound
-            # of its clean SNR >= 10 detections (in e- through the background gain); the mle gets the noise model
-            # the detections were measured with (ROIs in e-, the frame's background noise)
+            # each star is corrected with its own noise (its Cramer-Rao bound, in e- through the background gain)
+            # and, for the mle, at its own flux against the frame's pixel noise (the noise model it was measured
+            # with): lut.response.response_correct, E[true | measured, noise] under uniform true phases
             raw = fr["tables"][label]
-            bright = (np.asarray(raw["snr"]) >= 10) & ((np.asarray(raw["flags"]) & exclude) == 0)
             noise_e = float(fr["noise_adu"] * fr["gain"])
-            kw = {"noise_px": float(np.sqrt(np.mean(crlb(np.asarray(raw["flux_e"])[bright], fr["sigma"], noise_e)
-                                                    ** 2)))}
-            if est == "mle":
-                kw.update(read_noise_e=noise_e, flux_e=float(np.median(np.asarray(raw["flux_e"])[bright])))
-            lut_x, lut_y = response_luts(fit, est, roi, sigma_psf=None if est == "cog" else sig, **kw)
-            fr["tables"][label] = _apply_lut(raw, lut_x, lut_y)
+            flux = np.maximum(np.nan_to_num(np.asarray(raw["flux_e"], dtype=float), nan=1.0), 1.0)
+            s_px = _star_noise(flux, fr["sigma"], noise_e)
+            off = np.column_stack([np.asarray(raw["x"]) - raw["roi_x"], np.asarray(raw["y"]) - raw["roi_y"]])
+            cor = response_correct(fit, est, roi, off, noise_px=s_px, flux_e=flux, read_noise_e=noise_e,
+                                   sigma_psf=None if est == "cog" else sig)
+            tab = raw.copy()
+            tab["x"] = raw["roi_x"] + cor[:, 0]
+            tab["y"] = raw["roi_y"] + cor[:, 1]
+            fr["tables"][label] = tab
+            kw = {"noise_px": float(np.median(s_px))}
             model_info.setdefault(label, []).append({"held_out": fr["name"], "noise_px": kw["noise_px"],
                                                      **fit.as_dict()})
             log(f"{label}, {fr['name']}: response fitted on the other frames: sigma "
@@ -514,6 +537,17 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
             f"held-out RMS {b[0]:.4f}/{b[1]:.4f} -> {a[0]:.4f}/{a[1]:.4f}")
         out["pixel_phase"][lab] = {"amp_x": amp[0].tolist(), "amp_y": amp[1].tolist(), "rms_before": b.tolist(),
                                    "rms_after": a.tolist()}
+    # the same amplitude fitted jointly with each frame's attitude + f + k1 (Frisch-Waugh: the residuals regressed on
+    # the sin / cos regressors passed through that fit), which the regression on the residuals alone underestimates
+    out["pixel_phase_joint"] = {}
+    for lab in labels + tuple(k for k in fits if k.endswith(("LUT", "response"))):
+        j = joint_phase_amplitude(fits[lab], per_frame)
+        out["pixel_phase_joint"][lab] = j
+        log(f"pixel phase {lab}, fitted with the camera: a_x {j['a'][0]:.4f} +- {j['se'][0]:.4f}, "
+            f"a_y {j['a'][1]:.4f} +- {j['se'][1]:.4f} px (the residual-only regression: {j['naive'][0]:.4f}, "
+            f"{j['naive'][1]:.4f}; the camera fit keeps {np.round(j['kept'], 2).tolist()} of the sin regressors); "
+            f"<cos 2 pi phase> of the predicted positions {np.round(j['c_pred'], 3).tolist()} +- {j['c_se']:.3f}, "
+            f"of the measured {np.round(j['c_meas'], 3).tolist()}")
     out["phase_uniformity"] = {}
     for lab in per_frame[0]["phases"]:
         ph = np.concatenate([f["phases"][lab] for f in per_frame])
@@ -553,6 +587,54 @@ def analyse(per_frame, fits, labels=("mle 5x5", "mle 5x5 (sx, sy)", "cog_thresho
         f"{rq[0]:.2f}\", Dec {rq[1]:.2f}\" = {rq[0] / 40.3:.4f}, {rq[1] / 40.3:.4f} px")
     out["bsc_rounding_arcsec"] = rq
     return out
+
+
+def joint_phase_amplitude(fit_list, per_frame, *, eps=1e-3):
+    """Pixel-phase amplitudes a (x, y) of residual = a sin(2 pi phase) + b cos(2 pi phase), fitted jointly with each
+    frame's attitude, focal length and k1.
+
+    The per-frame camera fit (5 parameters on some 16 stars) absorbs part of any per-star pattern, so regressing its
+    residuals on sin(2 pi phase) underestimates a by the fraction of the regressor the fit removes. By Frisch-Waugh,
+    the joint estimate is the regression of the residuals on the regressors passed through the same fit
+    (``(I - H) X``, computed by refitting with the detections shifted by eps X). Phases are those of the predicted
+    positions. Returns a, its standard error, the residual-only estimate, the kept fraction
+    <X (I - H) X> / <X X> per regressor, and <cos 2 pi phase> of the predicted positions (0 +- c_se if uniform)
+    and of the measured ones.
+    """
+    import startrack.attitude as A
+
+    Xs, Ps, ys, cp = [], [], [], []
+    for ft, fr in zip(fit_list, per_frame):
+        xy, vec, res, ref = ft["xy"], ft["vec"], ft["res"], fr["ref"]
+
+        def resid(d, vec=vec, ref=ref):
+            return A.fit_camera(d, vec, ref.rotation, ref.lens, fit_focal=True, fit_distortion=True, clip=np.inf)[3]
+
+        r0 = resid(xy)
+        pred = xy - res
+        cols = []
+        for ax in (0, 1):
+            ph = 2 * np.pi * (pred[:, ax] - np.round(pred[:, ax]))
+            cp.append((ax, np.cos(ph), np.cos(2 * np.pi * xy[:, ax])))
+            for f in (np.sin(ph), np.cos(ph)):
+                c = np.zeros_like(xy)
+                c[:, ax] = f
+                cols.append(c)
+        Xs.append(np.stack([c.ravel() for c in cols], 1))
+        Ps.append(np.stack([((resid(xy + eps * c) - r0) / eps).ravel() for c in cols], 1))
+        ys.append(r0.ravel())
+    X, P, y = np.concatenate(Xs), np.concatenate(Ps), np.concatenate(ys)
+    coef = np.linalg.lstsq(P, y, rcond=None)[0]
+    naive = np.linalg.lstsq(X, y, rcond=None)[0]
+    dof = max(len(y) - 5 * len(fit_list) - 4, 1)
+    cov = np.sum((y - P @ coef) ** 2) / dof * np.linalg.inv(P.T @ P)
+    kept = [float(np.sum(P[:, k] * X[:, k]) / np.sum(X[:, k] ** 2)) for k in range(4)]
+    c_pred = [float(np.mean(np.concatenate([c for a, c, _ in cp if a == ax]))) for ax in (0, 1)]
+    c_meas = [float(np.mean(np.concatenate([c for a, _, c in cp if a == ax]))) for ax in (0, 1)]
+    n = len(y) // 2
+    return {"a": [float(coef[0]), float(coef[2])], "se": [float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[2, 2]))],
+            "naive": [float(naive[0]), float(naive[2])], "kept": kept, "c_pred": c_pred, "c_meas": c_meas,
+            "c_se": float(np.sqrt(0.5 / n)), "n": n}
 
 
 def crosstalk_bias(cases=((0.55, 0.0), (0.45, 0.05), (0.40, 0.08), (0.35, 0.10), (0.30, 0.12)), *, log=print):

@@ -43,6 +43,8 @@ _LAZY = {
     "mag_to_electrons": "sky",
     "Camera": "camera",
     "Trajectory": "motion",
+    "Exposure": "motion",
+    "Sensor": "sensor",
     "attitude_matrix": "sky",
     "radecroll_from_matrix": "sky",
     "read_frame": "io",

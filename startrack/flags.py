@@ -72,8 +72,9 @@ BLEND_SUSPECT = Flag.BLENDED | Flag.PSF_MISMATCH
 #: stars left out of accuracy statistics against truth: unusable, saturated or cut by the edge
 EXCLUDE_SCORING = BAD | Flag.SATURATED | Flag.EDGE
 
-#: stars left out of the attitude fit (they may still be matched): also blended or on a hot pixel
-EXCLUDE_ATTITUDE = EXCLUDE_SCORING | Flag.BLENDED | Flag.HOT_PIXEL
+#: stars left out of the attitude fit (they may still be matched): also blended, on a hot pixel, touching a known
+#: defect or a rejected cosmic-ray hit (their masked pixels were filled from neighbours, so the centroid may be biased)
+EXCLUDE_ATTITUDE = EXCLUDE_SCORING | Flag.BLENDED | Flag.HOT_PIXEL | Flag.DEFECT | Flag.COSMIC_RAY
 
 #: stars left out of LUT calibration and PSF-width fits, which need clean spots: also partly masked
 EXCLUDE_CALIBRATION = EXCLUDE_ATTITUDE | Flag.MASKED

@@ -97,7 +97,7 @@ def _project_jacobian(ref, R, f, k1, cx, cy, f0, jac: bool = True):
     """
     c = ref @ R.T
     z = c[:, 2]
-    if not np.all(z > 0):
+    if not z.min(initial=np.inf) > 0:  # (NaN compares False)
         z = np.where(z > 0, z, np.nan)
     u, v = c[:, 0] / z, c[:, 1] / z
     uu, vv, uxv = u * u, v * v, u * v
@@ -162,6 +162,12 @@ class _CameraModel:
         """Predicted minus detected (x, y) of the masked stars, flattened, and the Jacobian on the free parameters."""
         f = self.f0 * (1.0 + cam[0])
         m = self.m
+        if m == 1:  # one frame: its Jacobian's columns are the model's (3 rotation, then the camera)
+            (xy, ref), mk = self.frames[0], masks[0]
+            every = bool(mk.all())
+            pred, Jj = _project_jacobian(ref if every else ref[mk], Rs[0], f, cam[1], cam[2], cam[3], self.f0, jac)
+            r = (pred - (xy if every else xy[mk])).ravel()
+            return r, (Jj.reshape(-1, 7)[:, self.free] if jac else None)
         rs = []
         counts = [np.count_nonzero(mk) for mk in masks]
         J = np.zeros((2 * sum(counts), 3 * m + 4)) if jac else None
@@ -187,17 +193,23 @@ class _CameraModel:
         return Rs, cam + full[3 * self.m:]
 
 
-def _levenberg_marquardt(model: _CameraModel, Rs, cam, masks, max_steps: int = 50):
+def _levenberg_marquardt(model: _CameraModel, Rs, cam, masks, max_steps: int = 50, extrapolate: bool = True):
     """Minimise the sum of squared residuals by Levenberg-Marquardt with the analytic Jacobian.
 
     Marquardt's scaling (the damping is proportional to diag(J^T J)), so the step does not depend on the
     parameters' units. Stops when the step's predicted lowering of the cost is below 1e-12 of it (the
-    minimum to rounding), when the cost is zero to rounding, or after `max_steps` Jacobians.
+    minimum to rounding), when the next step extrapolated from the last two accepted ones (their relative
+    lowerings of the cost r_k, as r_k^2 / r_(k-1)) would lower it by less than that (the step to it is then
+    not taken: this saves one Jacobian and one solve on a fit started close to its minimum, where the
+    iteration converges fast; only with `extrapolate`: a poorly constrained parameter such as the principal
+    point still moves), when the cost is zero to rounding, or after `max_steps` Jacobians. Trial
+    steps are evaluated without the Jacobian; it is computed only for an accepted step.
     Returns (rotations, camera vector, residual vector).
     """
     r, J = model.residuals(Rs, cam, masks)
     cost = float(r @ r)
     lam = 1e-6
+    prev_rel = None
     for _ in range(max_steps):
         if not np.isfinite(cost) or cost <= 1e-28 * len(r):
             break
@@ -217,7 +229,7 @@ def _levenberg_marquardt(model: _CameraModel, Rs, cam, masks, max_steps: int = 5
             if predicted <= 1e-12 * cost:
                 return Rs, cam, r
             Rs_new, cam_new = model.step(Rs, cam, dp)
-            r_new, J_new = model.residuals(Rs_new, cam_new, masks)
+            r_new, _ = model.residuals(Rs_new, cam_new, masks, jac=False)
             cost_new = float(r_new @ r_new)
             if cost_new <= cost:
                 improved = True
@@ -225,7 +237,14 @@ def _levenberg_marquardt(model: _CameraModel, Rs, cam, masks, max_steps: int = 5
             lam *= 10.0
         if not improved:
             break
-        Rs, cam, r, J, cost = Rs_new, cam_new, r_new, J_new, cost_new
+        # converged when the next step, extrapolated at the rate of this one (its relative lowering of the cost
+        # over the previous step's), would lower the cost by less than 1e-12 of it: as the test above
+        rel = (cost - cost_new) / cost_new if cost_new > 0 else 0.0
+        if extrapolate and prev_rel is not None and rel * rel <= 1e-12 * prev_rel:
+            return Rs_new, cam_new, r_new
+        prev_rel = rel
+        Rs, cam, cost = Rs_new, cam_new, cost_new
+        r, J = model.residuals(Rs, cam, masks)
         lam = max(lam * 0.1, 1e-12)
     return Rs, cam, r
 
@@ -268,7 +287,7 @@ def _fit_frames(frames, R0s, lens: Camera, allowed, *, fit_focal: bool, fit_dist
         n_in = sum(int(k.sum()) for k in inl)
         if 2 * n_in < free.sum():
             raise SolveError(f"too few stars to fit: {n_in} for {int(free.sum())} parameters")
-        Rs, cam, r_fit = _levenberg_marquardt(model, Rs, cam, inl)
+        Rs, cam, r_fit = _levenberg_marquardt(model, Rs, cam, inl, extrapolate=not fit_principal_point)
         if all(np.count_nonzero(k) == len(k) for k in inl):  # the fit's residuals are those of every star
             res, k0 = [], 0
             for xy, _ in frames:

@@ -63,6 +63,7 @@ __all__ = ["identify"]
 import functools
 import itertools
 import logging
+import math
 import time
 
 import numpy as np
@@ -102,6 +103,9 @@ _EDGE_INDEX = {tuple(e): i for i, e in enumerate(EDGES.tolist())}
 _PERM_EDGES = np.array([[_EDGE_INDEX[tuple(sorted((p[i], p[j])))] for i, j in EDGES] for p in _PERMS])
 _COMBOS: dict = {}
 #: the options of :func:`track` that the refinement in :meth:`_Search._refine` follows, with track's defaults
+#: detections from which a search builds a k-d tree on them for the matching
+_TREE_MIN_DETECTIONS = 100
+
 _TRACK_DEFAULTS = dict(iterations=4, fit_focal=True, fit_distortion=None, min_focal=5, min_distortion=8, clip=4.0,
                        clip_floor_px=0.5)
 
@@ -142,8 +146,9 @@ def _combo_groups(n, n_extra=0):
 def _query_keys(ratios, tol, bin_width):
     """Keys of every bin within `tol` of each row of `ratios`: (row index, key) arrays."""
     nb = int(np.ceil(1.0 / bin_width - 1e-9))
-    lo = np.clip(np.floor((ratios - tol[:, None]) / bin_width).astype(np.int64), 0, nb - 1)
-    hi = np.clip(np.floor((ratios + tol[:, None]) / bin_width).astype(np.int64), 0, nb - 1)
+    # (np.minimum / np.maximum: np.clip's overhead is several times theirs on these small arrays)
+    lo = np.minimum(np.maximum(np.floor((ratios - tol[:, None]) / bin_width), 0.0), nb - 1).astype(np.int64)
+    hi = np.minimum(np.maximum(np.floor((ratios + tol[:, None]) / bin_width), 0.0), nb - 1).astype(np.int64)
     span = np.minimum(hi - lo, 2)
     base = nb ** np.arange(5, dtype=np.int64)
     row = np.arange(len(lo))
@@ -158,18 +163,30 @@ def _query_keys(ratios, tol, bin_width):
     return row, keys
 
 
+def _positive(name, value, **kw):
+    """:func:`check_positive` with a fast path for a plain finite positive number (the usual case)."""
+    if not (type(value) in (float, int) and 0 < value < math.inf):
+        check_positive(name, value, **kw)
+
+
+def _nonnegative(name, value):
+    """:func:`check_nonnegative` with a fast path for a plain finite number >= 0."""
+    if not (type(value) in (float, int) and 0 <= value < math.inf):
+        check_nonnegative(name, value)
+
+
 def _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radius_px, false_alarm, min_matches,
                       n_brightest, n_extra, timeout_ms, max_rms_px, blend_px):
     if fov_deg is not None:
-        check_positive("fov_deg", fov_deg)
+        _positive("fov_deg", fov_deg)
         if fov_deg >= 120:
             raise ParameterError(f"`fov_deg` must be < 120 (a narrow-field pinhole camera), got {fov_deg!r}")
-    check_nonnegative("fov_tolerance", fov_tolerance)
+    _nonnegative("fov_tolerance", fov_tolerance)
     if fov_tolerance >= 0.5:
         raise ParameterError(f"`fov_tolerance` must be < 0.5 (relative), got {fov_tolerance!r}")
-    check_positive("centroid_tolerance_px", centroid_tolerance_px)
-    check_positive("match_radius_px", match_radius_px)
-    check_positive("false_alarm", false_alarm)
+    _positive("centroid_tolerance_px", centroid_tolerance_px)
+    _positive("match_radius_px", match_radius_px)
+    _positive("false_alarm", false_alarm)
     if not false_alarm < 1:
         raise ParameterError(f"`false_alarm` must be a probability in (0, 1), got {false_alarm!r}")
     if int(min_matches) != min_matches or min_matches < 4:
@@ -179,10 +196,10 @@ def _check_parameters(fov_deg, fov_tolerance, centroid_tolerance_px, match_radiu
     if n_extra is not None and (int(n_extra) != n_extra or n_extra < 0):
         raise ParameterError(f"`n_extra` must be an integer >= 0, got {n_extra!r}")
     if timeout_ms is not None:
-        check_positive("timeout_ms", timeout_ms, allow_inf=True)
+        _positive("timeout_ms", timeout_ms, allow_inf=True)
     if max_rms_px is not None:
-        check_positive("max_rms_px", max_rms_px)
-    check_nonnegative("blend_px", blend_px)
+        _positive("max_rms_px", max_rms_px)
+    _nonnegative("blend_px", blend_px)
 
 
 def _check_database(database, stars, fov_deg):
@@ -406,7 +423,9 @@ class _Search:
         self.max_candidates, self.min_side_px, self.refine = max_candidates, min_side_px, refine
         self.fit_mask, self.max_rms, self.blend_px, self.track_kw = fit_mask, max_rms, blend_px, track_kw
         self.t0, self.deadline = t0, deadline
-        self.tree = cKDTree(det_xy)
+        # the matching compares every pair for a few dozen detections (a tree only pays for many): built when
+        # there are that many, else by the matching itself in the rare case it needs one
+        self.tree = cKDTree(det_xy) if len(det_xy) >= _TREE_MIN_DETECTIONS else None
         self.area = float(shape[0] * shape[1])
         self.local_r = 0.04 * (shape[0] + shape[1])
         self.n_hyp = 0
@@ -550,8 +569,9 @@ class _Search:
             lens = cam if self.lens is not None else cam.replace(focal_length_px=f0 / s[m])
             res = self._verify(R_all[m], lens, pats[m], n_trials)
             if res is not None:
-                log.debug("accepted a hypothesis of %d: combination %s, FOV %.3f deg", n_trials, combos[ci[m]],
-                          res.fov_deg)
+                if log.isEnabledFor(logging.DEBUG):  # (its FOV is computed on access)
+                    log.debug("accepted a hypothesis of %d: combination %s, FOV %.3f deg", n_trials, combos[ci[m]],
+                              res.fov_deg)
                 return res
         return None
 
@@ -562,11 +582,11 @@ class _Search:
             self.stars, np.arange(len(self.stars)))
         fixed_rows = rows_map[pattern]
         rows, pred = predict_stars(stars, R, lens)
-        pi, dj, _ = match_stars(pred, det_xy, self.radius, det_tree=tree)
+        pi, dj, dd = match_stars(pred, det_xy, self.radius, det_tree=tree)
         if len(pi) < 5:
             return None
         first = (R, rows, pred, pi, dj)
-        test = self._test(rows, pred, pi, dj, fixed_rows, n_trials)
+        test = self._test(rows, pred, pi, dj, fixed_rows, n_trials, dd)
         if not test[0]:
             # re-solve on every match, with enough of them the focal length too (the pattern's scale is one
             # chord's: off by the centroid errors, which widens the residuals and with them the match radius of the
@@ -578,10 +598,10 @@ class _Search:
                 R2, _, _ = solve_attitude(lens.pixels_to_vectors(det_xy[dj]), stars.vectors[rows[pi]], clip=np.inf)
                 lens2 = lens
             rows2, pred2 = predict_stars(stars, R2, lens2)
-            pi2, dj2, _ = match_stars(pred2, det_xy, self.radius, det_tree=tree)
+            pi2, dj2, dd2 = match_stars(pred2, det_xy, self.radius, det_tree=tree)
             if len(pi2) >= len(pi):
                 first, lens = (R2, rows2, pred2, pi2, dj2), lens2
-                test = self._test(rows2, pred2, pi2, dj2, fixed_rows, n_trials)
+                test = self._test(rows2, pred2, pi2, dj2, fixed_rows, n_trials, dd2)
         ok, k, n_pred, pf, why, radius, n_fixed, pi_r, dj_r = test
         R, rows, pred = first[:3]
         if (k, -pf) > (self.best[0], -self.best[2]):
@@ -613,9 +633,13 @@ class _Search:
             return None
         return res
 
-    def _test(self, rows, pred, pi, dj, fixed_rows, n_trials):
+    def _test(self, rows, pred, pi, dj, fixed_rows, n_trials, dist):
         """The false-match tests of one match of a hypothesis: (passed, k, n_predicted, p, why, radius, n_fixed,
-        pred_index, det_index) on the match at the radius the refinement will shrink to."""
+        pred_index, det_index) on the match at the radius the refinement will shrink to.
+
+        (`pi`, `dj`, `dist`) is the match of `pred` at the full radius; the match at a smaller radius is its pairs
+        closer than that (:func:`match_stars` pairs each prediction with its nearest detection and each
+        detection with its nearest such prediction, neither of which depends on the radius)."""
         det_xy = self.det_xy
         k = len(pi)
         # the radius the refinement will shrink to (as :func:`track` does: 5 x the RMS residual, 1 px at least):
@@ -623,7 +647,8 @@ class _Search:
         rms = float(np.sqrt(np.mean(np.sum((det_xy[dj] - pred[pi]) ** 2, axis=1))))
         radius = min(self.radius, max(1.0, 5.0 * rms))
         if radius < self.radius:
-            pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=self.tree)
+            near = dist < radius
+            pi, dj = pi[near], dj[near]
             k = len(pi)
         n_fixed = int(np.count_nonzero(_member(rows[pi], fixed_rows)))
         pf = false_match_probability(k, len(rows), len(det_xy), self.area, radius, n_fixed=n_fixed,
@@ -665,16 +690,18 @@ class _Search:
         fit_focal, fit_distortion = bool(o["fit_focal"]), o["fit_distortion"]
         if self.lens is not None:
             fit_focal, fit_distortion = False, False
-        else:  # as `track` builds it from the focal length alone
+        elif not (lens.dist_coeffs is None and lens.pixel_pitch_um is None and lens.fx == lens.fy
+                  and lens.shape == tuple(self.shape) and lens.cx == (self.shape[1] - 1) / 2.0
+                  and lens.cy == (self.shape[0] - 1) / 2.0):  # as `track` builds it from the focal length alone
             lens = Camera(shape=tuple(self.shape), focal_length_px=float(lens.focal_length_px))
         mask = np.ones(len(det_xy), dtype=bool) if mask is None else mask[self.det_index]
         R, rows, pred, pi, dj = first
         radius = self.radius
-        fit = last = None
+        fit = last = dd = None
         for it in range(max(int(o["iterations"]), 1)):
             if it > 0:
                 rows, pred = predict_stars(stars, R, lens)
-                pi, dj, _ = match_stars(pred, det_xy, radius, det_tree=tree)
+                pi, dj, dd = match_stars(pred, det_xy, radius, det_tree=tree)
             if len(pi) < 3:
                 return None
             order = np.argsort(dj)
@@ -702,7 +729,10 @@ class _Search:
             log.debug("hypothesis refined but rejected: %s", out.reason)
             return None
         r_f = min(self.radius, max(1.0, 5.0 * float(np.hypot(*out.rms_px))))
-        if pred is None or r_f != radius:  # the rounds ran out (or rounding): match the final solution
+        if pred is not None and r_f < radius:  # (rounding) the pairs of the last match closer than r_f (see _test)
+            near = dd < r_f
+            pi, dj, radius = pi[near], dj[near], r_f
+        elif pred is None or r_f != radius:  # the rounds ran out: match the final solution
             rows, pred = predict_stars(stars, R, lens)
             pi, dj, _ = match_stars(pred, det_xy, r_f, det_tree=tree)
             radius = r_f

@@ -60,19 +60,31 @@ def predict_stars(stars: ReferenceStars, R, camera: Camera, margin: float = 0.0)
         return idx, np.zeros((0, 2))
     c = stars.vectors[idx] @ np.asarray(R, dtype=float).T
     dc = camera.dist_coeffs
-    if dc is None or not np.any(dc[1:]):
+    if dc is None or not dc[1:].any():
         # pinhole with at most k1 (the attitude code's camera): the projection inline, as Camera does it
-        with np.errstate(invalid="ignore", divide="ignore"):
-            z = np.where(c[:, 2] > 0, c[:, 2], np.nan)
-            u, v = c[:, 0] / z, c[:, 1] / z
-            d = 1.0 if dc is None else 1.0 + float(dc[0]) * (u * u + v * v)
-            x, y = camera.cx + camera.fx * u * d, camera.cy + camera.fy * v * d
-            h, w = camera.shape
-            on = (x >= -0.5 + margin) & (x <= w - 0.5 - margin) & (y >= -0.5 + margin) & (y <= h - 0.5 - margin)
-        return idx[on], np.column_stack([x[on], y[on]])
+        if radius < 1.5:  # every star within `radius` of the boresight is in front of the camera (z > 0.07)
+            x, y, on = _project_k1(c, c[:, 2], camera, dc, margin)
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                x, y, on = _project_k1(c, np.where(c[:, 2] > 0, c[:, 2], np.nan), camera, dc, margin)
+        xy = np.empty((int(np.count_nonzero(on)), 2))
+        xy[:, 0] = x[on]
+        xy[:, 1] = y[on]
+        return idx[on], xy
     xy = camera.vectors_to_pixels(c)
     on = camera.contains(xy, margin)
     return idx[on], xy[on]
+
+
+def _project_k1(c, z, camera: Camera, dc, margin):
+    """Pixels (x, y) of camera-frame vectors `c` (depths `z`) through a pinhole with at most k1, and which are on
+    the frame (`margin` px inside its edges)."""
+    u, v = c[:, 0] / z, c[:, 1] / z
+    d = 1.0 if dc is None else 1.0 + float(dc[0]) * (u * u + v * v)
+    x, y = camera.cx + camera.fx * u * d, camera.cy + camera.fy * v * d
+    h, w = camera.shape
+    on = (x >= -0.5 + margin) & (x <= w - 0.5 - margin) & (y >= -0.5 + margin) & (y <= h - 0.5 - margin)
+    return x, y, on
 
 
 def match_stars(pred_xy, det_xy, radius_px: float, *, det_tree=None):
@@ -114,8 +126,13 @@ def match_stars(pred_xy, det_xy, radius_px: float, *, det_tree=None):
     pi, dj, dd = np.flatnonzero(ok), j[ok].astype(np.int64), d[ok]
     order = np.argsort(dd, kind="stable")
     pi, dj, dd = pi[order], dj[order], dd[order]
-    _, first = np.unique(dj, return_index=True)
-    first = np.sort(first)
+    # each detection's first (closest) pair: the first of each run of equal detections in a stable sort
+    o = np.argsort(dj, kind="stable")
+    s = dj[o]
+    lead = np.empty(len(s), dtype=bool)
+    lead[:1] = True
+    np.not_equal(s[1:], s[:-1], out=lead[1:])
+    first = np.sort(o[lead])
     return pi[first], dj[first], dd[first]
 
 

@@ -205,7 +205,7 @@ class PatternDatabase:
         order = np.argsort(q, kind="stable")
         qs = q[order]
         if distinct.dtype == np.int32:  # a search in the same type (numpy would convert the whole table)
-            qs = np.clip(qs, -(2**31), 2**31 - 1).astype(np.int32)
+            qs = np.minimum(np.maximum(qs, -(2**31)), 2**31 - 1).astype(np.int32)
         pos = np.minimum(np.searchsorted(distinct, qs), len(distinct) - 1)
         hit = distinct[pos] == qs
         order, pos = order[hit], pos[hit]

@@ -22,6 +22,54 @@ from startrack.units import RAD_PER_ARCSEC
 log = logging.getLogger(__name__)
 
 
+class _Deferred:
+    """A field value computed on first access: `fn()` (see :class:`_LazyField`)."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn):
+        self.fn = fn
+
+
+class _LazyField:
+    """A dataclass field whose value may be given as a :class:`_Deferred`, computed (once) when first read.
+
+    The value lives in the instance's ``__dict__`` under ``_lazy_<name>``; reading it before anything was set
+    gives the default (`empty` is called for a fresh default, like a default factory). The dataclass passes
+    the descriptor itself as the default to ``__init__``.
+    """
+
+    def __init__(self, default=None, empty=None):
+        self.default, self.empty = default, empty
+
+    def __set_name__(self, owner, name):
+        self.key = "_lazy_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        d = obj.__dict__
+        v = d.get(self.key, self)
+        if v is self:
+            v = self.empty() if self.empty is not None else self.default
+            d[self.key] = v
+        elif isinstance(v, _Deferred):
+            v = v.fn()
+            d[self.key] = v
+        return v
+
+    def __set__(self, obj, value):
+        if value is self:  # the dataclass default: resolved on read
+            obj.__dict__.pop(self.key, None)
+        else:
+            obj.__dict__[self.key] = value
+
+
+def _lazy(default=None, empty=None):
+    """A dataclass field with a :class:`_LazyField` (the default is the descriptor itself, resolved on read)."""
+    return dataclasses.field(default=_LazyField(default, empty))
+
+
 @dataclasses.dataclass
 class SolveResult:
     """Result of a star identification / attitude solve. Failure is data: check `solved`.
@@ -76,24 +124,31 @@ class SolveResult:
         :mod:`startrack.sky.aberration`); None when aberration was not
         corrected. With it, `rotation` is the camera's orientation and
         :meth:`pixel_to_radec` still gives catalogue (astrometric) positions.
+
+    Notes
+    -----
+    A solve fills `ra_deg`, `dec_deg`, `roll_deg`, `fov_deg`, `rms_arcsec`
+    and `matches` on first access (from the fit the result was made of; the
+    same values), so a caller that needs only the attitude does not pay for
+    them. Pickling and copying compute them first.
     """
 
     solved: bool
     reason: str
-    ra_deg: float = float("nan")
-    dec_deg: float = float("nan")
-    roll_deg: float = float("nan")
-    fov_deg: float = float("nan")
+    ra_deg: float = _lazy(float("nan"))
+    dec_deg: float = _lazy(float("nan"))
+    roll_deg: float = _lazy(float("nan"))
+    fov_deg: float = _lazy(float("nan"))
     focal_length_px: float = float("nan")
     k1: float = float("nan")
-    rms_arcsec: float = float("nan")
+    rms_arcsec: float = _lazy(float("nan"))
     rms_px: tuple = (float("nan"), float("nan"))
     n_matches: int = 0
     n_fit: int = 0
     n_detections: int = 0
     n_predicted: int = 0
     p_false: float = 1.0
-    matches: Table = dataclasses.field(default_factory=lambda: Table({}))
+    matches: Table = _lazy(empty=lambda: Table({}))
     rotation: np.ndarray | None = None
     shape: tuple = (0, 0)
     principal_point: tuple = (float("nan"), float("nan"))
@@ -105,6 +160,12 @@ class SolveResult:
 
     def __bool__(self) -> bool:
         return bool(self.solved)
+
+    def __getstate__(self):
+        # the fields computed on access are computed for pickling and copying
+        for f in _LAZY_FIELDS:
+            getattr(self, f)
+        return self.__dict__.copy()
 
     @property
     def lens(self) -> Camera | None:
@@ -195,6 +256,9 @@ class SolveResult:
         return d
 
 
+_LAZY_FIELDS = ("ra_deg", "dec_deg", "roll_deg", "fov_deg", "rms_arcsec", "matches")
+
+
 def predict_catalogue(result: SolveResult, stars: ReferenceStars | None = None, *, mag_limit=None) -> Table:
     """Catalogue stars that land on the frame under a solution: ``cat_id``, ``mag``, ``x``, ``y`` (px).
 
@@ -252,30 +316,42 @@ def result_from_fit(R, lens: Camera, det_xy, det_index, ref_rows, stars: Referen
     n_hyp : int
         Hypotheses tested, as reported.
     """
-    v_det = lens.pixels_to_vectors(det_xy)
-    v_pred = stars.vectors[ref_rows] @ R.T
-    ang = angular_separation(v_det, v_pred) / RAD_PER_ARCSEC
-    pred_xy = det_xy - res
-    matches = Table(
-        {
-            "det_index": np.asarray(det_index, dtype=np.int64),
-            "cat_id": stars.ids[ref_rows],
-            "mag": stars.mag[ref_rows],
-            "x": det_xy[:, 0],
-            "y": det_xy[:, 1],
-            "x_pred": pred_xy[:, 0],
-            "y_pred": pred_xy[:, 1],
-            "dx_px": res[:, 0],
-            "dy_px": res[:, 1],
-            "residual_arcsec": ang,
-            "inlier": np.asarray(inl, dtype=bool),
-        }
-    )
+    ref_vectors = stars.vectors[ref_rows]
+    memo = {}
+
+    def angles():  # the matched stars' angular residuals, arcsec (on first access of a field that needs them)
+        if "ang" not in memo:
+            memo["ang"] = angular_separation(lens.pixels_to_vectors(det_xy), ref_vectors @ R.T) / RAD_PER_ARCSEC
+        return memo["ang"]
+
+    def match_table():
+        pred_xy = det_xy - res
+        return Table(
+            {
+                "det_index": np.asarray(det_index, dtype=np.int64),
+                "cat_id": stars.ids[ref_rows],
+                "mag": stars.mag[ref_rows],
+                "x": det_xy[:, 0],
+                "y": det_xy[:, 1],
+                "x_pred": pred_xy[:, 0],
+                "y_pred": pred_xy[:, 1],
+                "dx_px": res[:, 0],
+                "dy_px": res[:, 1],
+                "residual_arcsec": angles(),
+                "inlier": np.asarray(inl, dtype=bool),
+            }
+        )
+
     n_in = int(np.count_nonzero(inl))
     n_match = len(det_xy)
     p_false = false_match_probability(n_match, n_pred, n_det, lens.shape[0] * lens.shape[1], radius,
                                       n_fixed=n_fixed, n_trials=n_trials)
-    ra, dec, roll = radecroll_from_matrix(R)
+
+    def radecroll(i):
+        if "radecroll" not in memo:
+            memo["radecroll"] = radecroll_from_matrix(R)
+        return memo["radecroll"][i]
+
     solved = n_match >= min_matches and p_false <= false_alarm and n_in >= 3
     if solved:
         reason = "solved"
@@ -287,13 +363,15 @@ def result_from_fit(R, lens: Camera, det_xy, det_index, ref_rows, stars: Referen
         reason = f"false-match probability {p_false:.3g} is above `false_alarm`={false_alarm:g}"
     rms_px = (float(np.sqrt(np.mean(res[inl, 0] ** 2))), float(np.sqrt(np.mean(res[inl, 1] ** 2)))) if n_in else (
         float("nan"), float("nan"))
-    rms_arcsec = float(np.sqrt(np.mean(ang[inl] ** 2))) if n_in else float("nan")
+    rms_arcsec = _Deferred(lambda: float(np.sqrt(np.mean(angles()[inl] ** 2)))) if n_in else float("nan")
     kw = dict(
-        ra_deg=ra, dec_deg=dec, roll_deg=roll, fov_deg=lens.fov_deg(distortion=True),
+        ra_deg=_Deferred(lambda: radecroll(0)), dec_deg=_Deferred(lambda: radecroll(1)),
+        roll_deg=_Deferred(lambda: radecroll(2)), fov_deg=_Deferred(lambda: lens.fov_deg(distortion=True)),
         focal_length_px=lens.focal_length_px, k1=lens.k1, rms_arcsec=rms_arcsec, rms_px=rms_px,
-        n_matches=n_match, n_fit=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false, matches=matches,
+        n_matches=n_match, n_fit=n_in, n_detections=n_det, n_predicted=int(n_pred), p_false=p_false,
+        matches=_Deferred(match_table),
         rotation=R, shape=tuple(lens.shape), principal_point=(lens.cx, lens.cy), epoch=stars.epoch,
-        n_hypotheses=n_hyp, time_s=time.perf_counter() - t0, ref_vectors=stars.vectors[ref_rows],
+        n_hypotheses=n_hyp, time_s=time.perf_counter() - t0, ref_vectors=ref_vectors,
         velocity_kms=getattr(stars, "velocity_kms", None),
     )
     if not solved:

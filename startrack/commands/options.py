@@ -12,6 +12,8 @@ from __future__ import annotations
 
 __all__ = [
     "count",
+    "add_smear_px",
+    "parse_smear_px",
     "OneLineParser",
     "SigmaPsfOption",
     "parse_sigma_psf",
@@ -311,3 +313,26 @@ class Status:
             sys.stderr.write("\r\033[K")
             sys.stderr.flush()
         return False
+
+
+def add_smear_px(parser, *, help: str) -> None:
+    """``--smear-px DX DY|auto``: the image motion of the stars during the exposure, px (:func:`parse_smear_px`)."""
+    parser.add_argument("--smear-px", nargs="+", default=None, metavar="DX DY|auto", help=help)
+
+
+def parse_smear_px(values):
+    """``--smear-px``: None, 'auto' or a pair (dx, dy) of numbers, px; ParameterError otherwise (one line).
+
+    >>> parse_smear_px(["10", "-2.5"]), parse_smear_px(["auto"]), parse_smear_px(None)
+    ((10.0, -2.5), 'auto', None)
+    """
+    if values is None:
+        return None
+    if values == ["auto"]:
+        return "auto"
+    try:
+        if len(values) == 2:
+            return float(values[0]), float(values[1])
+    except ValueError:
+        pass
+    raise ParameterError(f"`--smear-px` takes two numbers DX DY (px) or 'auto', got {' '.join(values)!r}")

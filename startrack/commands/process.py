@@ -25,8 +25,10 @@ from startrack.commands.options import (
     add_pixel_pitch,
     add_read_noise,
     add_roi,
+    add_smear_px,
     camera_from_args,
     count,
+    parse_smear_px,
     write_json,
     write_output,
 )
@@ -72,8 +74,7 @@ def register(subparsers) -> None:
                    help="global median or local block-median map (default global)")
     p.add_argument("--threshold", type=float, default=5.0, metavar="T",
                    help="detection threshold in units of the background noise (default 5)")
-    p.add_argument("--smear-px", nargs="+", default=None, metavar="DX DY|auto",
-                   help="image motion during the exposure, px: search with a matched filter along that streak and "
+    add_smear_px(p, help="image motion during the exposure, px: search with a matched filter along that streak and "
                    "cut ROIs that cover it; 'auto' searches a bank of lengths and directions (docs/streaks.md)")
     p.add_argument("--lut", default=None, metavar="NAME", help="LUT file or shipped LUT name for cog_lut")
     p.add_argument("--dark", default=None, metavar="NAME",
@@ -133,7 +134,7 @@ def _cmd_process(args) -> int:
         truth=truth,
         gain_e_per_adu=args.gain,
         saturation=args.saturation,
-        smear_px=_smear_px(args.smear_px),
+        smear_px=parse_smear_px(args.smear_px),
         dark=load_master(args.dark, "dark") if args.dark else None,
         flat=load_master(args.flat, "flat") if args.flat else None,
         cosmic_rays=args.cosmic_rays,
@@ -166,20 +167,6 @@ def _cmd_process(args) -> int:
     if "-" not in (args.json, args.csv, args.ecsv):
         _print_summary(stars, summary, args.max_rows)
     return 0
-
-
-def _smear_px(values):
-    """``--smear-px``: None, 'auto' or a pair (dx, dy) of numbers, px; ParameterError otherwise (one line)."""
-    if values is None:
-        return None
-    if values == ["auto"]:
-        return "auto"
-    try:
-        if len(values) == 2:
-            return float(values[0]), float(values[1])
-    except ValueError:
-        pass
-    raise ParameterError(f"`--smear-px` takes two numbers DX DY (px) or 'auto', got {' '.join(values)!r}")
 
 
 def _check_files(args) -> None:
@@ -235,5 +222,5 @@ def _batch_job(args) -> ProcessJob:
     settings = dict(estimator=args.estimator, roi=args.roi, sigma_psf=SIGMA_PSF.parse(args.sigma_psf),
                     read_noise_e=args.read_noise, background=args.background, threshold=args.threshold,
                     lut=args.lut, gain_e_per_adu=args.gain, saturation=args.saturation,
-                    smear_px=_smear_px(args.smear_px), cosmic_rays=args.cosmic_rays)
+                    smear_px=parse_smear_px(args.smear_px), cosmic_rays=args.cosmic_rays)
     return ProcessJob(settings=settings, camera=camera)

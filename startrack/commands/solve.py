@@ -53,7 +53,9 @@ from startrack.commands.options import (
     add_json_file,
     add_no_progress,
     add_roi,
+    add_smear_px,
     count,
+    parse_smear_px,
     show_progress,
     write_json,
 )
@@ -117,6 +119,9 @@ def register(subparsers) -> None:
                    help="detection threshold in units of the background noise (default 5)")
     p.add_argument("--gain", type=float, default=1.0, metavar="G",
                    help="electrons per stored unit (default 1); matters for estimators with a noise model (mle)")
+    add_smear_px(p, help="image motion during the exposure, px: streaked stars are found with a matched filter "
+                 "and measured over ROIs that cover the streak ('auto': a bank of lengths and directions); use "
+                 "with `--estimator mle` (or lsq, streak_cog), which then fit the smeared spot")
     p.add_argument("--saturation", type=float, default=None, metavar="ADU",
                    help="saturation level (default: from the data's bit depth, e.g. 65520 for 12-bit << 4)")
     p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
@@ -279,7 +284,7 @@ def _solve(rf, epoch, args, database=None):
         saturation=rf.saturation,
         aberration=True if args.aberration else None,
         observer_velocity_kms=args.observer_velocity,
-        process_kw={"gain_e_per_adu": args.gain},
+        process_kw={"gain_e_per_adu": args.gain, "smear_px": parse_smear_px(args.smear_px)},
         elliptical_psf=args.elliptical_psf,
         mag_limit=args.mag_limit,
         min_matches=args.min_matches,
@@ -467,7 +472,8 @@ def _print(res, rf, stars, args):
 def _batch_job(args) -> SolveJob:
     """The job of ``--out DIR``: every frame solved as :func:`_solve` solves one."""
     settings = dict(estimator=args.estimator, roi=args.roi, sigma_psf=SIGMA_PSF.parse(args.sigma_psf),
-                    threshold=args.threshold, background=args.background, process_kw={"gain_e_per_adu": args.gain},
+                    threshold=args.threshold, background=args.background,
+                    process_kw={"gain_e_per_adu": args.gain, "smear_px": parse_smear_px(args.smear_px)},
                     elliptical_psf=args.elliptical_psf, mag_limit=args.mag_limit, min_matches=args.min_matches,
                     false_alarm=args.false_alarm)
     if args.fov_tolerance is not None:

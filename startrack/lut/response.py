@@ -22,12 +22,19 @@ through nearest-neighbour crosstalk (alpha_x, alpha_y)
 sqrt(n) for a median width, sd(cos) / sqrt(n) for a mean cosine) and returns
 them with the Jacobian covariance, scaled by chi^2 / dof when that exceeds 1.
 Measurement noise in the observed phases lowers C by exp(-2 pi^2 s^2) (s the
-centroid noise; < 1 % for s = 0.02 px) and is not modelled.
+centroid noise); with ``detections`` the model C carries each detection's own
+noise (e.g. its Cramer-Rao bound) and, for an estimator with a noise model
+(``mle``), is evaluated at the detections' own flux against their pixel noise:
+the mle's Poisson weights 1 / (model + read_noise^2) move from the peak to the
+wings as the flux grows, and with them its bias under a mismatched PSF.
+:func:`response_correct` applies the fitted response star by star, with the
+same per-star noise and flux.
 """
 
 from __future__ import annotations
 
-__all__ = ["ResponseFit", "fit_response", "phase_moments", "response_observables", "fit_widths", "response_luts"]
+__all__ = ["ResponseFit", "fit_response", "phase_moments", "response_observables", "fit_widths", "response_luts",
+           "response_correct", "models_noise", "flux_levels"]
 
 from dataclasses import dataclass, field
 
@@ -112,7 +119,44 @@ def _phase_grid(n):
     return xs.ravel(), ys.ravel()
 
 
-def response_observables(params, estimators: dict, *, n_phases: int = 24, n_width_phases: int = 8) -> np.ndarray:
+def models_noise(estimator, **settings) -> bool:
+    """True when `estimator` weights its pixels with a noise model (it has a ``read_noise_e`` setting, e.g. ``mle``).
+
+    Such an estimator's bias under a mismatched PSF depends on the star's
+    flux against the pixel noise (Poisson weights 1 / (model + read_noise^2)
+    shift from the peak to the wings as the flux grows), so its phase
+    statistics and tables are modelled at each star's own flux and noise.
+    """
+    return hasattr(get_centroider(estimator, **settings), "read_noise_e")
+
+
+def flux_levels(flux_e, read_noise_e, n_levels: int = 4):
+    """Group stars by q = flux / read_noise^2: (level index per star (n,), level flux (k,), level noise (k,)).
+
+    The levels are `n_levels` equal-count groups in log q (fewer when there are
+    fewer stars); each level is the median flux and median noise of its stars.
+    """
+    f = np.asarray(flux_e, dtype=float).ravel()
+    rn = np.broadcast_to(np.asarray(read_noise_e, dtype=float), f.shape).ravel()
+    if not (np.all(np.isfinite(f)) and np.all(f > 0) and np.all(np.isfinite(rn)) and np.all(rn >= 0)):
+        raise ParameterError("`flux_e` must be finite and > 0 and `read_noise_e` finite and >= 0 for every star")
+    q = np.log(f / np.maximum(rn, 1e-9) ** 2)
+    k = int(max(1, min(n_levels, len(f) // 10)))
+    order = np.argsort(q, kind="stable")
+    idx = np.empty(len(f), dtype=int)
+    idx[order] = np.minimum((np.arange(len(f)) * k) // max(len(f), 1), k - 1)
+    lf = np.array([np.median(f[idx == j]) for j in range(k)])
+    ln = np.array([np.median(rn[idx == j]) for j in range(k)])
+    return idx, lf, ln
+
+
+def _noise_factor(noise_px):
+    """exp(-2 pi^2 s^2): the factor by which Gaussian noise s (px) lowers <cos 2 pi phase>."""
+    return np.exp(-2 * np.pi**2 * np.asarray(noise_px, dtype=float) ** 2)
+
+
+def response_observables(params, estimators: dict, *, n_phases: int = 24, n_width_phases: int = 8,
+                         detections: dict | None = None, response: dict | None = None) -> np.ndarray:
     """Model observables [W_x, W_y, C_{E1,x}, C_{E1,y}, ...] of parameters (sigma_x, sigma_y, alpha_x, alpha_y).
 
     Parameters
@@ -123,19 +167,44 @@ def response_observables(params, estimators: dict, *, n_phases: int = 24, n_widt
         label -> (estimator name or callable, roi, settings dict), in order.
     n_phases, n_width_phases : int
         Phase grid side for the estimators and for the widths.
+    detections : dict, optional
+        label -> dict of per-detection arrays: ``noise_px`` (centroid noise,
+        px: C of that label is the mean over its detections of
+        C_noise-free exp(-2 pi^2 noise^2)) and, for an estimator with a noise
+        model (:func:`models_noise`), ``flux_e`` and ``read_noise_e`` (its
+        C is evaluated on :func:`flux_levels` of the detections). Without
+        it: noise-free stamps of 1e5 e- and the estimator's own settings.
+    response : dict, optional
+        Further fixed :class:`~startrack.sensor.PixelResponse` settings
+        (e.g. ``intrapixel``).
     """
     sx, sy, ax, ay = (float(v) for v in params)
-    g = ResponseGaussian((sx, sy), PixelResponse(crosstalk=(ax, ay)))
+    g = ResponseGaussian((sx, sy), PixelResponse(crosstalk=(ax, ay), **(response or {})))
     xw, yw = _phase_grid(n_width_phases)
     w = np.nanmedian(fit_widths(g.stamp(xw, yw, WIDTH_STAMP)), axis=0)
     out = [w[0], w[1]]
     x0, y0 = _phase_grid(n_phases)
     kmax = max(roi for _, roi, _ in estimators.values())
-    stamps = 1e5 * g.stamp(x0, y0, kmax)
-    for name, roi, settings in estimators.values():
+    unit = g.stamp(x0, y0, kmax)
+    for label, (name, roi, settings) in estimators.items():
         sl = slice(kmax // 2 - roi // 2, kmax // 2 + roi // 2 + 1)
-        m = np.asarray(get_centroider(name, **settings)(stamps[:, sl, sl]), dtype=float)
-        out.extend(np.nanmean(np.cos(2 * np.pi * m), axis=0))
+        det = (detections or {}).get(label)
+        if det is None:
+            m = np.asarray(get_centroider(name, **settings)(1e5 * unit[:, sl, sl]), dtype=float)
+            out.extend(np.nanmean(np.cos(2 * np.pi * m), axis=0))
+            continue
+        att = _noise_factor(det["noise_px"])
+        if models_noise(name, **settings):
+            idx, lf, ln = flux_levels(det["flux_e"], det["read_noise_e"])
+            c = np.zeros(2)
+            for j in range(len(lf)):
+                est = get_centroider(name, **dict(settings, read_noise_e=float(ln[j])))
+                m = np.asarray(est(lf[j] * unit[:, sl, sl]), dtype=float)
+                c += np.nanmean(np.cos(2 * np.pi * m), axis=0) * np.sum(att[idx == j])
+            out.extend(c / len(att))
+        else:
+            m = np.asarray(get_centroider(name, **settings)(1e5 * unit[:, sl, sl]), dtype=float)
+            out.extend(np.nanmean(np.cos(2 * np.pi * m), axis=0) * np.mean(att))
     return np.array(out)
 
 
@@ -191,7 +260,8 @@ class ResponseFit:
 
 
 def fit_response(widths, offsets: dict, estimators: dict, *, start=(0.4, 0.45, 0.08, 0.08), n_phases: int = 24,
-                 n_width_phases: int = 8, tie: str = "none") -> ResponseFit:
+                 n_width_phases: int = 8, tie: str = "none", detections: dict | None = None,
+                 response: dict | None = None) -> ResponseFit:
     """Fit optical widths and crosstalk (alpha_x, alpha_y) to catalogue-free phase statistics (module docstring).
 
     Parameters
@@ -208,6 +278,16 @@ def fit_response(widths, offsets: dict, estimators: dict, *, start=(0.4, 0.45, 0
         exactly as the detections were measured.
     start : 4 floats
         Starting (sigma_x, sigma_y, alpha_x, alpha_y).
+    tie : {"none", "crosstalk", "round"}
+        Parameters held equal (:data:`TIES`).
+    detections : dict, optional
+        label -> per-detection ``noise_px`` (and ``flux_e``, ``read_noise_e``
+        for an estimator with a noise model), rows as in `offsets`: the model
+        observables then carry each detection's noise and flux
+        (:func:`response_observables`). Without it the model is noise-free
+        at 1e5 e-.
+    response : dict, optional
+        Fixed further PixelResponse settings (e.g. ``intrapixel``).
 
     Returns
     -------
@@ -233,6 +313,13 @@ def fit_response(widths, offsets: dict, estimators: dict, *, start=(0.4, 0.45, 0
     if missing:
         raise ParameterError(f"`estimators` has no entry for the offsets {missing}")
     est = {k: estimators[k] for k in offsets}
+    for lab, det in (detections or {}).items():
+        if lab not in offsets:
+            raise ParameterError(f"`detections` has the label {lab!r}, which `offsets` has not")
+        for key, v in det.items():
+            if np.shape(v) != (len(offsets[lab]),):
+                raise ParameterError(f"`detections[{lab!r}][{key!r}]` must have one value per offset row "
+                                     f"({len(offsets[lab])}), got shape {np.shape(v)}")
     obs, se, labels = [], [], []
     if widths is not None:
         mad = 1.4826 * np.median(np.abs(w - np.median(w, axis=0)), axis=0)
@@ -256,7 +343,8 @@ def fit_response(widths, offsets: dict, estimators: dict, *, start=(0.4, 0.45, 0
     with_w = widths is not None
 
     def resid(q):
-        m = response_observables(expand @ q, est, n_phases=n_phases, n_width_phases=n_width_phases)
+        m = response_observables(expand @ q, est, n_phases=n_phases, n_width_phases=n_width_phases,
+                                 detections=detections, response=response)
         return ((m if with_w else m[2:]) - obs) / se
 
     if len(obs) < len(q0):
@@ -354,3 +442,87 @@ def response_luts(fit, estimator, roi: int, *, sigma_psf=None, method: str = "re
             out.append(_regression_lut(psf, estimator, roi, n_nodes=n_nodes, n_y_phases=n_y_phases, flux_e=flux_e,
                                        settings=kw, noise_px=float(noise_px)))
     return tuple(out)
+
+
+def response_correct(fit, estimator, roi: int, offsets, *, noise_px, flux_e=None, read_noise_e=None, sigma_psf=None,
+                     n_x: int = 200, n_y_phases: int = 16, n_levels: int = 4, **settings) -> np.ndarray:
+    """Offsets corrected star by star: E[true phase | measured offset, the star's own noise and flux], per axis.
+
+    The per-star form of ``response_luts(method="regression")``: for each axis
+    the estimator measures noise-free ROIs of the fitted response on an
+    ``n_x`` x `n_y_phases` grid of uniform true phases (x0, y0); a star's
+    corrected offset is the mean of the true x0 weighted by the Gaussian
+    likelihood exp(-(u - x_meas(x0, y0))^2 / 2 s^2) of its measured offset u,
+    with s^2 = noise_px^2 + (1 / n_x)^2 (its own centroid noise, e.g. its
+    Cramer-Rao bound, and the grid step so that the weights stay smooth for
+    bright stars). For an estimator with a noise model (:func:`models_noise`)
+    the grid is measured at :func:`flux_levels` of the stars (their flux and
+    `read_noise_e`), each star using its own level.
+
+    Parameters
+    ----------
+    fit : ResponseFit or 4 floats
+        (sigma_x, sigma_y, alpha_x, alpha_y).
+    estimator, roi, settings
+        As the offsets were measured; `sigma_psf` a number or a pair (sx, sy).
+    offsets : array (n, 2)
+        Raw offsets (x, y) from the ROI centre pixel, px; NaN rows stay NaN.
+    noise_px : float or array (n,)
+        Centroid noise per star, px (>= 0).
+    flux_e, read_noise_e : array (n,) or float
+        Star electrons and pixel noise (e-), needed for an estimator with a
+        noise model.
+    n_x, n_y_phases, n_levels : int
+        True-phase grid and number of flux levels.
+
+    Returns
+    -------
+    ndarray (n, 2)
+        Corrected offsets, px.
+    """
+    off = np.asarray(offsets, dtype=float)
+    if off.ndim != 2 or off.shape[1] != 2:
+        raise ParameterError(f"`offsets` must be an (n, 2) array of (x, y) offsets, got shape {off.shape}")
+    n = len(off)
+    s = np.broadcast_to(np.asarray(noise_px, dtype=float), (n,))
+    if not np.all(np.isfinite(s) & (s >= 0)):
+        raise ParameterError("`noise_px` must be finite and >= 0 for every star")
+    sx, sy, ax, ay = (float(v) for v in (fit.values if isinstance(fit, ResponseFit) else fit))
+    base = dict(settings)
+    noisy = models_noise(estimator, **dict(base, **({} if sigma_psf is None else {"sigma_psf": sigma_psf})))
+    if noisy:
+        if flux_e is None or read_noise_e is None:
+            raise ParameterError(f"estimator {estimator!r} models the pixel noise: give `flux_e` and `read_noise_e`")
+        f = np.broadcast_to(np.asarray(flux_e, dtype=float), (n,))
+        idx, lf, ln = flux_levels(np.where(np.isfinite(f) & (f > 0), f, 1.0), read_noise_e, n_levels)
+    else:
+        idx, lf, ln = np.zeros(n, dtype=int), np.array([1e5]), np.array([np.nan])
+    h2 = (1.0 / n_x) ** 2
+    x0 = (np.arange(n_x) + 0.5) / n_x - 0.5
+    y0 = (np.arange(n_y_phases) + 0.5) / n_y_phases - 0.5
+    xs, ys = np.meshgrid(x0, y0, indexing="ij")
+    xs, ys = xs.ravel(), ys.ravel()
+    out = np.full((n, 2), np.nan)
+    for axis, swap in ((0, False), (1, True)):
+        kw = dict(base)
+        if sigma_psf is not None:
+            kw["sigma_psf"] = (sigma_psf[1], sigma_psf[0]) if swap and np.ndim(sigma_psf) == 1 else sigma_psf
+        sig, alpha = ((sy, sx), (ay, ax)) if swap else ((sx, sy), (ax, ay))
+        psf = ResponsePSF(sig, PixelResponse(crosstalk=alpha))
+        unit = psf.stamp(xs, ys, roi)
+        for j in range(len(lf)):
+            stars = np.flatnonzero((idx == j) & np.isfinite(off[:, axis]))
+            if not len(stars):
+                continue
+            est = get_centroider(estimator, **(dict(kw, read_noise_e=float(ln[j])) if noisy else kw))
+            xm = np.asarray(est(lf[j] * unit), dtype=float)[:, 0]
+            ok = np.isfinite(xm)
+            if not ok.all():
+                raise CalibrationError(f"estimator {estimator!r} returned NaN on {np.count_nonzero(~ok)} noise-free "
+                                       f"ROIs of the fitted response")
+            for c in range(0, len(stars), 256):
+                st = stars[c:c + 256]
+                u = off[st, axis]
+                w = np.exp(-0.5 * (u[:, None] - xm[None, :]) ** 2 / (s[st, None] ** 2 + h2))
+                out[st, axis] = (w @ xs) / w.sum(axis=1)
+    return out

@@ -10,7 +10,16 @@ from startrack.errors import ParameterError
 from startrack.flags import BAD, Flag
 from startrack.lut import model_lut
 from startrack.lut.model import ResponsePSF
-from startrack.lut.response import fit_response, fit_widths, phase_moments, response_luts, response_observables
+from startrack.lut.response import (
+    fit_response,
+    fit_widths,
+    flux_levels,
+    models_noise,
+    phase_moments,
+    response_correct,
+    response_luts,
+    response_observables,
+)
 from startrack.pipeline import process_frame
 from startrack.pipeline.sigma import estimate_sigma
 from startrack.psf import PixelGaussian, fit_star
@@ -81,6 +90,63 @@ def test_response_psf_and_model_lut_with_response():
         ResponsePSF(Airy(0.55, 4.0, 5.0), PixelResponse(intrapixel=0.1))
 
 
+def test_star_noise_and_flux_in_the_observables():
+    """A cog C falls by exp(-2 pi^2 s^2) for centroid noise s (checked against noisy Monte Carlo offsets); the mle's
+    C depends on the flux against its read noise and is computed per flux level."""
+    vals = (0.3, 0.34, 0.1, 0.13)
+    est = {"cog 3x3": ("cog", 3, {})}
+    base = response_observables(vals, est, n_phases=20, n_width_phases=4)
+    s = np.full(50, 0.08)
+    att = response_observables(vals, est, n_phases=20, n_width_phases=4, detections={"cog 3x3": {"noise_px": s}})
+    np.testing.assert_allclose(att[2:], base[2:] * np.exp(-2 * np.pi**2 * 0.08**2), rtol=1e-12)
+    # Monte Carlo reference: noise-free offsets on uniform phases plus N(0, s^2)
+    g = ResponseGaussian(vals[:2], PixelResponse(crosstalk=vals[2:]))
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(-0.5, 0.5, (2, 40000))
+    m = get_centroider("cog")(g.stamp(x, y, 3)) + rng.normal(0, 0.08, (40000, 2))
+    np.testing.assert_allclose(np.cos(2 * np.pi * m).mean(axis=0), att[2:], atol=4 * 0.71 / np.sqrt(40000))
+    assert models_noise("mle", sigma_psf=0.6) and not models_noise("cog")
+    e = {"mle": ("mle", 5, {"sigma_psf": (0.55, 0.6)})}
+    c = [response_observables(vals, e, n_phases=16, n_width_phases=4,
+                              detections={"mle": {"noise_px": np.zeros(20), "flux_e": np.full(20, f),
+                                                  "read_noise_e": np.full(20, 25.0)}})[2] for f in (1e3, 1e6)]
+    assert c[0] > c[1] + 0.02, c  # the Poisson weights shift to the wings at high flux: less pull
+    idx, lf, ln = flux_levels([1e3, 2e3, 4e3, 8e3] * 10, 20.0, 2)
+    assert sorted(set(idx)) == [0, 1] and lf[0] < lf[1] and np.all(ln == 20.0)
+    with pytest.raises(ParameterError, match="flux_e"):
+        flux_levels([1e3, -1.0], 20.0)
+
+
+def test_per_star_correction():
+    """Noise-free stars come back to their true phases; with noise the correction is the posterior mean,
+    checked against a brute-force average of true phases whose noisy measurement lands near the offset."""
+    vals = (0.3, 0.34, 0.1, 0.13)
+    g = ResponseGaussian(vals[:2], PixelResponse(crosstalk=vals[2:]))
+    x0 = np.linspace(-0.4, 0.4, 9)
+    m = get_centroider("cog")(g.stamp(x0, -x0 / 2, 3))
+    cor = response_correct(vals, "cog", 3, m, noise_px=0.0, n_x=400)
+    np.testing.assert_allclose(cor[:, 0], x0, atol=4e-3)
+    np.testing.assert_allclose(cor[:, 1], -x0 / 2, atol=4e-3)
+    rng = np.random.default_rng(5)
+    xt, yt = rng.uniform(-0.5, 0.5, (2, 200000))
+    meas = np.asarray(get_centroider("cog")(g.stamp(xt, yt, 3)))[:, 0] + rng.normal(0, 0.05, 200000)
+    u = np.array([[0.15, 0.0], [-0.3, 0.0]])
+    got = response_correct(vals, "cog", 3, u, noise_px=0.05, n_x=400)[:, 0]
+    for k in range(2):
+        near = np.abs(meas - u[k, 0]) < 0.005
+        assert abs(got[k] - xt[near].mean()) < 4 * xt[near].std() / np.sqrt(near.sum()) + 2e-3
+    assert abs(got[0]) < abs(cor[np.argmin(np.abs(m[:, 0] - 0.15)), 0]) + 0.05
+    out = response_correct(vals, "mle", 5, np.array([[0.1, 0.2], [np.nan, 0.0]]), noise_px=[0.02, 0.02],
+                           flux_e=[2e3, 3e3], read_noise_e=25.0, sigma_psf=(0.55, 0.6))
+    assert np.isnan(out[1, 0]) and np.isfinite(out[0]).all() and np.isfinite(out[1, 1])
+    with pytest.raises(ParameterError, match="flux_e"):
+        response_correct(vals, "mle", 5, u, noise_px=0.02, sigma_psf=0.6)
+    with pytest.raises(ParameterError, match="noise_px"):
+        response_correct(vals, "cog", 3, u, noise_px=-1.0)
+    with pytest.raises(ParameterError, match="offsets"):
+        response_correct(vals, "cog", 3, np.zeros(3), noise_px=0.0)
+
+
 def test_bad_fit_input():
     with pytest.raises(ParameterError, match="widths"):
         fit_response(np.ones((2, 2)), {"a": np.zeros((20, 2))}, {"a": ("cog", 3, {})})
@@ -90,6 +156,12 @@ def test_bad_fit_input():
         phase_moments(np.zeros((3, 2)))
     with pytest.raises(ParameterError, match="tie"):
         fit_response(np.ones((5, 2)), {"a": np.zeros((20, 2))}, {"a": ("cog", 3, {})}, tie="x")
+    with pytest.raises(ParameterError, match="one value per offset row"):
+        fit_response(np.ones((5, 2)), {"a": np.zeros((20, 2))}, {"a": ("cog", 3, {})},
+                     detections={"a": {"noise_px": np.zeros(3)}})
+    with pytest.raises(ParameterError, match="which `offsets` has not"):
+        fit_response(np.ones((5, 2)), {"a": np.zeros((20, 2))}, {"a": ("cog", 3, {})},
+                     detections={"b": {"noise_px": np.zeros(20)}})
 
 
 def test_rendered_frames_show_the_real_frames_pixel_phase_signature():
@@ -114,6 +186,10 @@ def test_rendered_frames_show_the_real_frames_pixel_phase_signature():
         X = np.column_stack([np.sin(ph), np.cos(ph), np.ones_like(ph)])
         amps.append(np.linalg.lstsq(X, (m - t)[ok], rcond=None)[0][0])
     assert np.all((np.array(amps) < -0.04) & (np.array(amps) > -0.12)), amps
+    # no selection: the TRUE phases of the selected detections are uniform (<cos> = 0 +- 1/sqrt(2n)), so the
+    # pile-up is the estimator's bias, not a detection preference for stars at pixel centres
+    tru = np.column_stack([st["truth_x"], st["truth_y"]])[ok]
+    assert np.all(np.abs(np.mean(np.cos(2 * np.pi * tru), axis=0)) < 4 / np.sqrt(2 * ok.sum()))
     # without crosstalk (same apparent width) no signature
     frame0, truth0, _ = render_field((512, 768), 300, PixelGaussian(0.57), det, 3, flux_range_e=(2e3, 2e5),
                                      min_separation=12.0)
