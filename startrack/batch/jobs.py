@@ -12,7 +12,7 @@ database once, instead of once per worker).
 
 from __future__ import annotations
 
-__all__ = ["ProcessJob", "SolveJob", "JOB_KINDS", "camera_for_shape"]
+__all__ = ["ProcessJob", "SolveJob", "JOB_KINDS", "camera_for_shape", "process_summary"]
 
 import inspect
 import math
@@ -86,6 +86,38 @@ def _check_settings(settings, own, what: str) -> dict:
     return dict(settings)
 
 
+def process_summary(path, frame, stars, camera=None) -> dict:
+    """The summary of one processed frame (the ``--json`` object of ``startrack process`` without its stars).
+
+    Parameters
+    ----------
+    path : str or Path
+        The frame file.
+    frame : ndarray
+        The frame read from it.
+    stars : Table
+        :func:`startrack.pipeline.process_frame`'s result (its ``meta`` gives
+        the settings, background, noise, threshold and timings).
+    camera : Camera, optional
+        Described in the summary when given.
+    """
+    meta = stars.meta
+    out = {
+        "frame": str(path),
+        "shape": list(frame.shape),
+        "n_stars": len(stars),
+        "settings": {k: meta.get(k) for k in _PROCESS_SETTINGS},
+        "background_adu": meta.get("background_adu"),
+        "noise_adu": meta.get("noise_adu"),
+        "noise_e": meta.get("noise_e"),
+        "threshold_adu": meta.get("threshold_adu"),
+        "timings_ms": meta.get("timings_ms", {}),
+    }
+    if camera is not None:
+        out["camera"] = camera.describe()
+    return out
+
+
 @dataclass(frozen=True)
 class ProcessJob:
     """Process one frame file: :func:`startrack.pipeline.process_frame` with fixed settings.
@@ -130,20 +162,7 @@ class ProcessJob:
         frame = read_frame(path)
         camera = camera_for_shape(self.camera, frame.shape[:2])
         stars = process_frame(frame, camera=camera, **self.settings)
-        meta = stars.meta
-        out = {
-            "frame": str(path),
-            "shape": list(frame.shape),
-            "n_stars": len(stars),
-            "settings": {k: meta.get(k) for k in _PROCESS_SETTINGS},
-            "background_adu": meta.get("background_adu"),
-            "noise_adu": meta.get("noise_adu"),
-            "noise_e": meta.get("noise_e"),
-            "threshold_adu": meta.get("threshold_adu"),
-            "timings_ms": meta.get("timings_ms", {}),
-        }
-        if camera is not None:
-            out["camera"] = camera.describe()
+        out = process_summary(path, frame, stars, camera)
         out = to_jsonable(out, nonfinite="null")
         out["stars"] = table_records(stars)  # plain types already, NaN as None
         return out

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from startrack._validate import check_count
 from startrack.acquire.master_files import load_master, master_paths
-from startrack.batch import ProcessJob
+from startrack.batch.jobs import ProcessJob, process_summary
 from startrack.centroid import CENTROIDERS
 from startrack.commands.batching import add_batch_options, check_batch_options, run_batch_command
 from startrack.commands.options import (
@@ -140,20 +140,7 @@ def _cmd_process(args) -> int:
         cosmic_rays=args.cosmic_rays,
     )
     meta = stars.meta
-    summary = {
-        "frame": str(args.frame),
-        "shape": list(frame.shape),
-        "n_stars": len(stars),
-        "settings": {k: meta.get(k) for k in ("estimator", "roi", "mode", "background", "threshold", "sigma_psf",
-                                               "read_noise_e", "gain_e_per_adu", "saturation_adu")},
-        "background_adu": meta.get("background_adu"),
-        "noise_adu": meta.get("noise_adu"),
-        "noise_e": meta.get("noise_e"),
-        "threshold_adu": meta.get("threshold_adu"),
-        "timings_ms": meta.get("timings_ms", {}),
-    }
-    if camera is not None:
-        summary["camera"] = camera.describe()
+    summary = process_summary(args.frame, frame, stars, camera)
     if truth is not None:
         summary["accuracy"] = accuracy(stars)
     if args.overlay:
