@@ -91,6 +91,7 @@ def test_conf_escapes_absolute_values_outside_code_only():
 
 
 def test_conf_lays_out_misaligned_docstring_tables_again():
+    pytest.importorskip("docutils", reason="the [docs] extra is not installed")
     import docutils.core
     import docutils.utils
 

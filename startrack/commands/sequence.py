@@ -138,6 +138,8 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_track(args) -> int:
+    if not any(Path(f).exists() for f in args.frames):
+        raise ParameterError(f"no such sequence folder or frame file: {' '.join(map(repr, args.frames))}")
     src = args.frames[0] if len(args.frames) == 1 and Path(args.frames[0]).is_dir() else args.frames
     if isinstance(src, list) and any(Path(f).is_dir() for f in src):
         raise ParameterError("give one sequence folder, or frame files: not several folders or a mix")

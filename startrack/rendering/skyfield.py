@@ -27,8 +27,20 @@ def _motion_margin(camera: Camera, trajectory: Trajectory, exposure: Exposure) -
     times = np.linspace(exposure.start_s, exposure.last_end_s(h), 9)
     idx = np.repeat(np.arange(len(grid)), len(times))
     pos = paths.positions(idx, np.tile(times, len(grid))).reshape(len(grid), len(times), 2)
+    streak = pos[:, -1, :] - pos[:, 0, :]  # first row's start to last row's end, per grid point
+    too_long = ~np.isfinite(pos).all(axis=(1, 2)) | (np.abs(streak[:, 0]) >= w) | (np.abs(streak[:, 1]) >= h)
+    if too_long.any():
+        rate = np.linalg.norm(trajectory.rate_deg_s(exposure.mid_s))
+        i = int(np.flatnonzero(too_long)[0])
+        what = (f"({streak[i, 0]:.4g}, {streak[i, 1]:.4g}) px" if np.isfinite(streak[i]).all()
+                else "beyond the camera's field")
+        raise ParameterError(
+            f"the trajectory moves the image too far during the exposure: at {rate:.4g} deg/s for "
+            f"{exposure.last_end_s(h) - exposure.start_s:.4g} s a streak of frame point ({grid[i, 0]:.1f}, "
+            f"{grid[i, 1]:.1f}) reaches {what}, longer than the frame {(h, w)} (|dx| < W and |dy| < H); "
+            "use a lower rate or a shorter exposure")
     move = np.hypot(*np.moveaxis(pos - grid[:, None, :], -1, 0))
-    return float(np.nanmax(move)) if np.isfinite(move).any() else float(max(h, w))
+    return float(np.nanmax(move))
 
 
 def render_sky(

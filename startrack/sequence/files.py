@@ -238,7 +238,12 @@ def read_sequence(source, *, fps=None) -> Sequence:
     if isinstance(source, (str, Path)) and Path(source).is_dir():
         d = Path(source)
         if (d / SIDECAR).is_file():
-            side = json.loads((d / SIDECAR).read_text())
+            try:
+                side = json.loads((d / SIDECAR).read_text())
+                if not isinstance(side, dict):
+                    raise ValueError("not a JSON object")
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise ParameterError(f"{str(d / SIDECAR)!r} is not a sequence sidecar (JSON object): {exc}") from None
             paths = [d / n for n in side.get("frames", [])]
             times = side.get("t_s")
             if times is not None and len(times) != len(paths):
@@ -248,6 +253,8 @@ def read_sequence(source, *, fps=None) -> Sequence:
             times = None
         if (d / TRAJECTORY).is_file():
             truth = read_trajectory(d / TRAJECTORY)
+    elif isinstance(source, (str, Path)) and not Path(source).exists():
+        raise ParameterError(f"no such sequence folder or frame file: {str(source)!r}")
     else:
         items = [source] if isinstance(source, (str, Path)) else list(source)
         paths = [Path(p) for p in items]

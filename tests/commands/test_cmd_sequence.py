@@ -82,3 +82,15 @@ def test_render_bad_exposure(tmp_path, capsys):
                "--exposure-s", "0.5", "--out", str(tmp_path / "s")])
     assert rc == 2 and "frame interval" in capsys.readouterr().err
     assert not (tmp_path / "s" / "sequence.json").exists()
+
+
+def test_track_a_missing_folder_or_a_broken_sidecar_is_a_one_line_error(rendered, tmp_path, capsys):
+    assert main(["sequence", "track", str(tmp_path / "nothere"), "--fov-deg", "11.4"]) == 2
+    assert "no such sequence folder or frame file" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "frame_0000.png").write_bytes((rendered / "frame_0000.png").read_bytes())
+    (bad / "sequence.json").write_text("{not json")
+    assert main(["sequence", "track", str(bad), "--fov-deg", "11.4"]) == 2
+    err = capsys.readouterr().err
+    assert "not a sequence sidecar" in err and len(err.strip().splitlines()) == 1

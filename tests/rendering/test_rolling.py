@@ -153,6 +153,9 @@ def test_bad_sky_motion():
     fast = Trajectory.constant_rate(ALT40, (0.0, 150.0, 0.0))  # 15 deg in 0.1 s: longer than the frame
     with pytest.raises(ParameterError, match="longer than the frame"):
         render_sky(cat, cam, None, psf, det, trajectory=fast, **kw)
+    wild = Trajectory.constant_rate(ALT40, (0.0, 5000.0, 0.0))  # 500 deg in 0.1 s: stars leave the sky
+    with pytest.raises(ParameterError, match="too far during the exposure"):
+        render_sky(cat, cam, None, psf, det, trajectory=wild, **kw)
     short = Trajectory.from_quaternions([0.0, 0.05], [[1, 0, 0, 0], [1, 0, 0, 0]])
     with pytest.raises(ParameterError, match="not within the trajectory"):
         render_sky(cat, cam, None, psf, det, trajectory=short, **kw)
