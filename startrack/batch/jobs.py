@@ -17,7 +17,9 @@ __all__ = ["ProcessJob", "SolveJob", "JOB_KINDS", "camera_for_shape", "process_s
 import inspect
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
+from startrack.acquire.master_files import load_master, master_paths
 from startrack.attitude import identify, reference_stars
 from startrack.attitude.patterns import DEFAULT_FOV_RANGE, pattern_database
 from startrack.camera import Camera
@@ -34,7 +36,7 @@ _PROCESS_SETTINGS = ("estimator", "roi", "mode", "background", "threshold", "sig
                      "gain_e_per_adu", "saturation_adu")
 
 #: keywords a process job sets itself (per frame), not through `settings`
-_PROCESS_OWN = ("frame", "camera", "truth", "predicted", "mode")
+_PROCESS_OWN = ("frame", "camera", "truth", "predicted", "mode", "dark", "flat")
 #: keywords a solve job sets itself (per frame), not through `settings`
 _SOLVE_OWN = ("frame", "fov_deg", "epoch", "saturation")
 #: the solver's tolerated relative error of a nominal field of view when `fov_tolerance` is not set
@@ -86,6 +88,31 @@ def _check_settings(settings, own, what: str) -> dict:
     return dict(settings)
 
 
+#: master darks and flats loaded in this process, by (kind, name, file stamp): each worker reads a master once
+_MASTERS: dict = {}
+
+
+def _master_stamp(name) -> list:
+    """Size and modification time of a master's files (a changed master is a changed setting)."""
+    frame_path, json_path = master_paths(name)
+    files = [p for p in (frame_path, json_path) if p.is_file()] or [p for p in [Path(name)] if p.is_file()]
+    out = []
+    for p in files:
+        st = p.stat()
+        out.append([str(p), st.st_size, st.st_mtime_ns])
+    return out  # empty for a missing master: load_master names it
+
+
+def _master(kind: str, name):
+    """The master `kind` ("dark" or "flat") called `name`, loaded once per process; None for no name."""
+    if name is None:
+        return None
+    key = (kind, str(name), repr(_master_stamp(name)))
+    if key not in _MASTERS:
+        _MASTERS[key] = load_master(name, kind)
+    return _MASTERS[key]
+
+
 def process_summary(path, frame, stars, camera=None) -> dict:
     """The summary of one processed frame (the ``--json`` object of ``startrack process`` without its stars).
 
@@ -133,6 +160,11 @@ class ProcessJob:
         A camera description (:func:`camera_for_shape`), made into a camera
         for each frame's own shape; with it the stars get angles and unit
         vectors.
+    dark, flat : str, optional
+        Names of a master dark and flat (``startrack calibrate dark|flat``,
+        :func:`startrack.acquire.master_files.load_master`), applied to every
+        frame (each worker reads them once); their file sizes and times are
+        part of :meth:`config`, so a changed master is not resumed over.
 
     Notes
     -----
@@ -144,15 +176,27 @@ class ProcessJob:
 
     settings: dict = field(default_factory=dict)
     camera: dict | None = None
+    dark: str | None = None
+    flat: str | None = None
     kind = "process"
 
     def __post_init__(self):
         object.__setattr__(self, "settings", _check_settings(self.settings, _PROCESS_OWN, "process_frame"))
         camera_for_shape(self.camera, (2, 2))  # checks the description
+        for kind in ("dark", "flat"):
+            name = getattr(self, kind)
+            if name is not None:
+                object.__setattr__(self, kind, str(name))
+                _master(kind, name)  # a missing or broken master is refused before any frame
 
     def config(self) -> dict:
         """The settings that decide a result (plain JSON types)."""
-        return to_jsonable({"kind": self.kind, "settings": self.settings, "camera": self.camera})
+        out = {"kind": self.kind, "settings": self.settings, "camera": self.camera}
+        for kind in ("dark", "flat"):
+            name = getattr(self, kind)
+            if name is not None:
+                out[kind] = {"name": name, "files": _master_stamp(name)}
+        return to_jsonable(out)
 
     def prepare(self) -> None:
         """Nothing to do once before the frames."""
@@ -161,7 +205,8 @@ class ProcessJob:
         """The result of the frame file `path` (see Notes)."""
         frame = read_frame(path)
         camera = camera_for_shape(self.camera, frame.shape[:2])
-        stars = process_frame(frame, camera=camera, **self.settings)
+        stars = process_frame(frame, camera=camera, dark=_master("dark", self.dark), flat=_master("flat", self.flat),
+                              **self.settings)
         out = process_summary(path, frame, stars, camera)
         out = to_jsonable(out, nonfinite="null")
         out["stars"] = table_records(stars)  # plain types already, NaN as None

@@ -108,8 +108,7 @@ def _cmd_process(args) -> int:
         return 0
     if check_batch_options(args, args.frames, one_without_out=True, single={
             "--truth": args.truth, "--predicted": args.predicted, "--json": args.json, "--csv": args.csv,
-            "--overlay": args.overlay, "--ecsv": args.ecsv, "--fits-table": args.fits_table,
-            "--dark": args.dark, "--flat": args.flat}):
+            "--overlay": args.overlay, "--ecsv": args.ecsv, "--fits-table": args.fits_table}):
         return run_batch_command(args, args.frames, _batch_job(args))
     args.frame = args.frames[0]
     _check_files(args)
@@ -210,4 +209,4 @@ def _batch_job(args) -> ProcessJob:
                     read_noise_e=args.read_noise, background=args.background, threshold=args.threshold,
                     lut=args.lut, gain_e_per_adu=args.gain, saturation=args.saturation,
                     smear_px=parse_smear_px(args.smear_px), cosmic_rays=args.cosmic_rays)
-    return ProcessJob(settings=settings, camera=camera)
+    return ProcessJob(settings=settings, camera=camera, dark=args.dark, flat=args.flat)

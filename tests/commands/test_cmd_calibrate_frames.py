@@ -10,6 +10,7 @@ from robustness_util import hot_pixels, prnu_map, record, star_field, tracks
 
 from startrack.acquire.master_files import load_master
 from startrack.cli import main
+from startrack.flags import Flag
 from startrack.io import write_frame
 
 SHAPE = (160, 200)
@@ -70,6 +71,26 @@ def test_dark_flat_and_process(frames, capsys, tmp_path):
     assert n_false[0] >= 10 and n_false[1] <= 1
     assert fixed["accuracy"]["completeness"] == 1.0
     assert fixed["accuracy"]["rms_x"] < plain["accuracy"]["rms_x"] or n_false[1] < n_false[0]
+
+    # the same masters over a batch (--out DIR): each frame's result equals the single-frame run's; a frame of
+    # another shape fails on its own; a missing master is refused before any frame
+    other = tmp_path / "other.tif"
+    write_frame(other, np.full((SHAPE[0] // 2, SHAPE[1]), 100, np.uint16))
+    masters = ["--dark", str(tmp_path / "mdark"), "--flat", str(tmp_path / "mflat"), "--cosmic-rays", "reject"]
+    rc, _, err = _run(["process", str(d / "stars.tif"), str(other), "--sigma-psf", "0.85", "--out",
+                       str(tmp_path / "batch"), "--no-progress", *masters], capsys)
+    assert rc == 1 and "other.tif: ShapeError" in err
+    rec = json.loads((tmp_path / "batch" / "stars.process.json").read_text())
+    keys = rec["stars"][0].keys()  # the single-frame run also has the truth columns and the UNMATCHED flag
+
+    def alone(star):
+        return {k: (star[k] & ~int(Flag.UNMATCHED) if k == "flags" else star[k]) for k in keys}
+
+    assert rec["stars"] == [alone(star) for star in fixed["stars"]]
+    assert "ShapeError" in (tmp_path / "batch" / "other.error.json").read_text()
+    rc, _, err = _run(["process", str(d / "stars.tif"), "--out", str(tmp_path / "batch2"), "--dark",
+                       str(tmp_path / "nothing")], capsys)
+    assert rc == 2 and "no such master" in err and not (tmp_path / "batch2" / "stars.process.json").exists()
 
 
 def test_bad_input_is_one_line_and_exit_2(frames, capsys, tmp_path):
