@@ -20,6 +20,7 @@ __all__ = ["render_sequence", "sequence_frames", "read_sequence", "read_trajecto
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,24 @@ def sequence_frames(trajectory: Trajectory, *, n_frames: int, fps: float, camera
         yield float(ex.mid_s), frame, truth
 
 
+#: bytes of a truth CSV per frame, at most (a few hundred catalogue stars of about 150 characters)
+_TRUTH_BYTES = 64 * 1024
+
+
+def _check_disk(out_dir, n_frames: int, shape, bit_depth) -> None:
+    """ParameterError, before any work, when `n_frames` uncompressed frames would not fit on the output's disk."""
+    bytes_per_pixel = 1 if int(bit_depth) <= 8 else 2
+    need = n_frames * (shape[0] * shape[1] * bytes_per_pixel + _TRUTH_BYTES)
+    probe = Path(out_dir).resolve()
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if need > free:
+        raise ParameterError(
+            f"`n_frames`={n_frames} frames of {shape[0]}x{shape[1]} px would need up to {need / 1e9:.3g} GB in "
+            f"{str(out_dir)!r}, but its disk has {free / 1e9:.3g} GB free; render fewer or smaller frames")
+
+
 def render_sequence(out_dir, trajectory: Trajectory, *, n_frames: int, fps: float, exposure_s: float,
                     fov_deg: float, shape=(768, 1024), seed: int = 0, sigma_psf: float = 0.7,
                     read_noise_e: float = 10.0, background_e: float = 0.0, aperture_mm: float = 20.0,
@@ -133,6 +152,7 @@ def render_sequence(out_dir, trajectory: Trajectory, *, n_frames: int, fps: floa
         raise ParameterError(f"`n_frames` must be >= 1, got {n_frames!r}")
     frame_exposures(1, fps, exposure_s)  # checks the timing before anything is written
     shape = tuple(int(v) for v in shape)
+    _check_disk(out_dir, int(n_frames), shape, bit_depth)
     cam = Camera.from_fov(fov_deg, shape)
     det = Detector(shape, read_noise_e=read_noise_e, exposure_s=exposure_s, background_e=background_e,
                    bit_depth=bit_depth)

@@ -94,3 +94,14 @@ def test_track_a_missing_folder_or_a_broken_sidecar_is_a_one_line_error(rendered
     assert main(["sequence", "track", str(bad), "--fov-deg", "11.4"]) == 2
     err = capsys.readouterr().err
     assert "not a sequence sidecar" in err and len(err.strip().splitlines()) == 1
+
+
+def test_render_more_frames_than_the_disk_holds_is_refused_before_any_work(tmp_path, capsys):
+    out = tmp_path / "huge"
+    rc = main(["sequence", "render", "--ra-deg", "84", "--dec-deg", "-5", "--roll-deg", "0", "--rate-deg-s", "0", "1",
+               "0", "--frames", "1e9", "--fps", "10", "--exposure-s", "0.05", "--fov-deg", "11.4", "--shape", "768",
+               "1024", "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "`n_frames`=1000000000" in err and "GB free" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
