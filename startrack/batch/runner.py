@@ -21,7 +21,6 @@ import signal
 import sys
 import threading
 import time
-from concurrent.futures import CancelledError
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +35,7 @@ from startrack.study.schedulers import (
     check_timeout,
     check_workers,
     dask_client,
+    dask_map,
 )
 from startrack.table import Table
 
@@ -273,14 +273,6 @@ def _run_pool(job, paths, todo, on_done, n_workers: int) -> None:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _n_workers(client, timeout: float):
-    """Workers connected to the client's scheduler, or None when it does not answer within `timeout` s."""
-    try:
-        return int(client.sync(client.scheduler.identity, n_workers=0, callback_timeout=timeout)["n_workers"])
-    except Exception:  # the scheduler is gone or slow: the caller decides
-        return None
-
-
 @contextlib.contextmanager
 def _sigint_ignored():
     """SIGINT ignored while the block runs (in the main thread; elsewhere nothing changes).
@@ -322,57 +314,17 @@ def _run_dask(job, paths, todo, on_done, *, address, n_workers, connect_timeout:
         dlog.setLevel(level)
         raise
     resume = "the frames finished so far are kept: run again to resume"
-    futs = {}
     try:
-        from distributed import wait
-
-        for i in todo:
-            futs[client.submit(_run_one, job, paths[i], pure=False)] = i
-        pending = set(futs)
-        poll = max(0.2, min(2.0, connect_timeout / 4))
-        starved_since = None
-        while pending:
-            try:
-                done, pending = wait(pending, timeout=poll, return_when="FIRST_COMPLETED")
-            except TimeoutError:
-                done = set()
-            except CancelledError as exc:
-                raise StudyError(f"the Dask cluster cancelled pending frames ({exc}); {resume}") from None
-            except OSError as exc:
-                raise StudyError(f"lost the connection to the Dask scheduler ({exc}); {resume}") from None
-            for f in sorted(done, key=futs.__getitem__):
-                i = futs[f]
-                try:
-                    res = f.result()
-                except CancelledError:
-                    raise StudyError(f"the Dask cluster cancelled frame {paths[i]!r}; {resume}") from None
-                except Exception as exc:  # the worker died on this frame (KilledWorker): the frame's failure
-                    res = ("failed", error_record(paths[i], exc), float("nan"))
-                on_done(i, res)
-            if done:
-                starved_since = None
-                continue
-            nw = _n_workers(client, connect_timeout)
-            if nw:
-                starved_since = None
-                continue
-            now = time.monotonic()
-            starved_since = starved_since or now
-            if now - starved_since >= connect_timeout:
-                what = "has no worker" if nw == 0 else "does not answer"
-                raise StudyError(f"the Dask cluster {what} for {connect_timeout:g} s with {len(pending)} frames "
-                                 f"pending; {resume}")
+        dask_map(client, _run_one, [(i, (job, paths[i])) for i in todo], on_done, connect_timeout=connect_timeout,
+                 resume=resume, noun="frames", describe=lambda i: f"frame {paths[i]!r}",
+                 on_error=lambda i, exc: ("failed", error_record(paths[i], exc), float("nan")))
     finally:
         try:
-            if futs:
-                client.cancel(list(futs))
+            client.close()
+            if cluster is not None:
+                cluster.close()
         finally:
-            try:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-            finally:
-                dlog.setLevel(level)
+            dlog.setLevel(level)
 
 
 def process_batch(frames, out_dir, *, camera=None, scheduler: str = "local", address=None, n_workers=None,

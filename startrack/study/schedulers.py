@@ -29,6 +29,7 @@ __all__ = [
     "run_local",
     "run_dask",
     "dask_client",
+    "dask_map",
 ]
 
 import asyncio
@@ -280,13 +281,59 @@ def run_dask(cfgd: dict, todo: list, on_done, should_stop, *, address=None, n_wo
     propagates. The tasks finished before stay with the caller (``on_done``).
     """
     client, cluster = dask_client(address, n_workers, connect_timeout, processes)
-    futs = {}
-    resume = "the finished tasks are kept: run again to resume"
     try:
-        from distributed import wait
+        dask_map(client, run_task, [(t, (cfgd, t)) for t in todo], on_done, connect_timeout=connect_timeout,
+                 resume="the finished tasks are kept: run again to resume", should_stop=should_stop)
+    finally:
+        try:
+            client.close()
+        finally:
+            if cluster is not None:
+                cluster.close()
 
-        for t in todo:
-            futs[client.submit(run_task, cfgd, t, pure=False)] = t
+
+def dask_map(client, fn, tasks, on_done, *, connect_timeout: float, resume: str, noun: str = "tasks",
+             describe=None, on_error=None, should_stop=None) -> None:
+    """Submit ``fn(*args)`` for every ``(key, args)`` of `tasks` and hand each result to ``on_done(key, result)``.
+
+    Results are handed over as they arrive (in submission order among those
+    that finish together). A cluster without any worker, or a scheduler that
+    does not answer, for `connect_timeout` s while tasks are pending raises
+    StudyError, as do tasks the cluster cancels and a broken connection to the
+    scheduler; every message ends with `resume`. The pending tasks are
+    cancelled on the way out (one request for all); closing the client is the
+    caller's.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    fn : callable
+        Picklable function run on the workers.
+    tasks : list of (key, tuple)
+        A key (given back to `on_done`) and the arguments of each task.
+    on_done : callable
+        ``on_done(key, result)``, in the calling process.
+    connect_timeout : float
+        Seconds without a worker (or an answer) before the run ends.
+    resume : str
+        What the user can do, appended to every error.
+    noun : str
+        What the tasks are, for the messages ("tasks", "frames").
+    describe : callable, optional
+        ``describe(key)``: how a message names one task (default "a task (key)").
+    on_error : callable, optional
+        ``on_error(key, exc) -> result`` for a task that raised (e.g. its
+        worker died: ``KilledWorker``); default: the exception propagates.
+    should_stop : callable, optional
+        Checked after each result; True ends the run (pending tasks cancelled).
+    """
+    from distributed import wait
+
+    describe = describe or (lambda key: f"a task ({key})")
+    futs = {}
+    try:
+        for key, args in tasks:
+            futs[client.submit(fn, *args, pure=False)] = key
         order = {f: i for i, f in enumerate(futs)}
         pending = set(futs)
         poll = max(0.2, min(2.0, connect_timeout / 4))  # s between looks at the cluster while nothing finishes
@@ -297,16 +344,20 @@ def run_dask(cfgd: dict, todo: list, on_done, should_stop, *, address=None, n_wo
             except TimeoutError:
                 done = set()
             except CancelledError as exc:
-                raise StudyError(f"the Dask cluster cancelled pending tasks ({exc}); {resume}") from None
+                raise StudyError(f"the Dask cluster cancelled pending {noun} ({exc}); {resume}") from None
             except OSError as exc:
                 raise StudyError(f"lost the connection to the Dask scheduler ({exc}); {resume}") from None
             for f in sorted(done, key=order.__getitem__):
                 try:
                     res = f.result()
                 except CancelledError:
-                    raise StudyError(f"the Dask cluster cancelled a task ({futs[f]}); {resume}") from None
+                    raise StudyError(f"the Dask cluster cancelled {describe(futs[f])}; {resume}") from None
+                except Exception as exc:
+                    if on_error is None:
+                        raise
+                    res = on_error(futs[f], exc)
                 on_done(futs[f], res)
-                if should_stop():
+                if should_stop is not None and should_stop():
                     return
             if done:
                 starved_since = None
@@ -319,13 +370,9 @@ def run_dask(cfgd: dict, todo: list, on_done, should_stop, *, address=None, n_wo
             starved_since = starved_since or now
             if now - starved_since >= connect_timeout:
                 what = "has no worker" if nw == 0 else "does not answer"
-                raise StudyError(f"the Dask cluster {what} for {connect_timeout:g} s with {len(pending)} tasks "
+                raise StudyError(f"the Dask cluster {what} for {connect_timeout:g} s with {len(pending)} {noun} "
                                  f"pending; {resume}")
     finally:
-        try:  # one request for all (a cancel per future is a round trip each)
-            if futs:
-                client.cancel(list(futs))
-        finally:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        if futs:  # one request for all (a cancel per future is a round trip each)
+            client.cancel(list(futs))
+
